@@ -1,0 +1,1 @@
+"""The Blender-free engine: pure Python and numpy, never imports bpy."""

@@ -1,0 +1,13 @@
+"""Errors the core raises for bad user input. Each carries one sentence meant for the user."""
+
+
+class MannError(Exception):
+    """Base class: the message is a complete sentence that can be shown as is."""
+
+
+class PathError(MannError, ValueError):
+    """The authored path (control points, path.json) is invalid."""
+
+
+class ModelError(MannError):
+    """The model file is missing, unreadable or does not match this add-on's layout."""

@@ -1,0 +1,171 @@
+"""The MANN feature layout: 516 network inputs, 367 outputs, 22 gating inputs.
+
+This module is the single definition of the layout. The run-time engine builds
+its input vectors with it and the trainer builds its dataset with it, so the
+two cannot drift apart. Everything is in the network frame (Y up, metres,
+60 Hz; see `axes`), expressed relative to a root transform on the ground.
+
+Input (516):
+    12 trajectory samples x 16  [pos x, pos z, dir x, dir z, vel x, vel z, speed, 9 styles]
+    27 bones x 12               [position xyz, forward xyz, up xyz, velocity xyz]
+Output (367):
+    6 future samples x 6        [pos x, pos z, dir x, dir z, vel x, vel z]
+    27 bones x 12               (as above)
+    root update                 [dx m/s, dyaw rad/s, dz m/s]
+    4 paw contacts              (order of `skeleton.CONTACT_SITES`)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .skeleton import BONE_NAMES, CONTACT_SITES
+
+LAYOUT_VERSION = "1"
+
+STYLE_NAMES = ("idle", "move", "jump", "sit", "stand", "lie", "sneak", "eat", "hydrate")
+NUM_STYLES = len(STYLE_NAMES)
+STYLE_INDEX = {name: i for i, name in enumerate(STYLE_NAMES)}
+# Styles that hold the character in place (the root-motion gate of the reference).
+STATIC_STYLES = ("sit", "stand", "lie", "eat", "hydrate")
+
+NUM_BONES = len(BONE_NAMES)
+FPS = 60
+
+# Trajectory buffer: 60 past frames, the current root, 50 future frames.
+BUFFER_POINTS = 111
+BUFFER_ROOT = 60
+SAMPLE_STRIDE = 10
+NUM_SAMPLES = 12
+ROOT_SAMPLE = BUFFER_ROOT // SAMPLE_STRIDE  # 6
+NUM_FUTURE_SAMPLES = NUM_SAMPLES - ROOT_SAMPLE  # 6: the new root and +1/6 .. +5/6 s
+SAMPLE_BUFFER_INDICES = np.arange(NUM_SAMPLES) * SAMPLE_STRIDE
+# Seconds relative to now: -1, -5/6, ..., 0, ..., +5/6 (the same in training and at run time).
+SAMPLE_OFFSETS = (SAMPLE_BUFFER_INDICES - BUFFER_ROOT) / FPS
+
+TRAJ_IN_WIDTH = 7 + NUM_STYLES  # 16
+TRAJ_OUT_WIDTH = 6
+BONE_WIDTH = 12
+
+
+def _consecutive_slices(**widths: int) -> dict[str, slice]:
+    out, start = {}, 0
+    for name, width in widths.items():
+        out[name] = slice(start, start + width)
+        start += width
+    return out
+
+
+class INPUT:
+    """Named slices of the 516-wide input."""
+    traj, bones = _consecutive_slices(traj=NUM_SAMPLES * TRAJ_IN_WIDTH, bones=NUM_BONES * BONE_WIDTH).values()
+    size = bones.stop
+
+
+class OUTPUT:
+    """Named slices of the 367-wide output."""
+    traj, bones, root, contacts = _consecutive_slices(
+        traj=NUM_FUTURE_SAMPLES * TRAJ_OUT_WIDTH, bones=NUM_BONES * BONE_WIDTH, root=3,
+        contacts=len(CONTACT_SITES)).values()
+    size = contacts.stop
+
+
+INPUT_DIM = INPUT.size    # 516
+OUTPUT_DIM = OUTPUT.size  # 367
+assert (INPUT_DIM, OUTPUT_DIM) == (516, 367)
+
+
+def _gating_indices() -> np.ndarray:
+    site_velocities = [INPUT.bones.start + BONE_WIDTH * BONE_NAMES.index(site) + 9 + axis
+                       for site in CONTACT_SITES for axis in range(3)]
+    root = INPUT.traj.start + ROOT_SAMPLE * TRAJ_IN_WIDTH
+    return np.array(site_velocities + [root + 6] + [root + 7 + s for s in range(NUM_STYLES)], dtype=np.int64)
+
+
+# Indices into the (normalised) input that feed the gating network: the four paw
+# sites' velocities, the root sample's speed and its 9 styles.
+GATING_INDICES = _gating_indices()
+GATING_DIM = len(GATING_INDICES)  # 22
+assert GATING_DIM == 22
+
+
+@dataclass
+class Trajectory:
+    """Trajectory samples relative to a root; arrays have leading batch dims (..., samples)."""
+    pos: np.ndarray             # (..., S, 2) x, z
+    dir: np.ndarray             # (..., S, 2)
+    vel: np.ndarray             # (..., S, 2)
+    speed: np.ndarray | None = None   # (..., S)     inputs only
+    styles: np.ndarray | None = None  # (..., S, 9)  inputs only
+
+
+@dataclass
+class BoneState:
+    """Per-bone features relative to a root; arrays (..., 27, 3)."""
+    pos: np.ndarray
+    fwd: np.ndarray
+    up: np.ndarray
+    vel: np.ndarray
+
+
+@dataclass
+class Output:
+    traj: Trajectory            # 6 samples: the new root, then +1/6 .. +5/6 s
+    bones: BoneState
+    root: np.ndarray            # (..., 3) dx m/s, dyaw rad/s, dz m/s
+    contacts: np.ndarray        # (..., 4)
+
+
+def _bones_to_flat(bones: BoneState) -> np.ndarray:
+    stacked = np.concatenate([bones.pos, bones.fwd, bones.up, bones.vel], axis=-1)  # (..., 27, 12)
+    return stacked.reshape(stacked.shape[:-2] + (NUM_BONES * BONE_WIDTH,))
+
+
+def _bones_from_flat(flat: np.ndarray) -> BoneState:
+    b = flat.reshape(flat.shape[:-1] + (NUM_BONES, BONE_WIDTH))
+    return BoneState(pos=b[..., 0:3], fwd=b[..., 3:6], up=b[..., 6:9], vel=b[..., 9:12])
+
+
+def encode_input(traj: Trajectory, bones: BoneState) -> np.ndarray:
+    """Pack 12 trajectory samples and 27 bones into (..., 516) float32."""
+    samples = np.concatenate([traj.pos, traj.dir, traj.vel, traj.speed[..., None], traj.styles], axis=-1)
+    samples = samples.reshape(samples.shape[:-2] + (NUM_SAMPLES * TRAJ_IN_WIDTH,))
+    return np.concatenate([samples, _bones_to_flat(bones)], axis=-1).astype(np.float32)
+
+
+def decode_input(x: np.ndarray) -> tuple[Trajectory, BoneState]:
+    s = x[..., INPUT.traj].reshape(x.shape[:-1] + (NUM_SAMPLES, TRAJ_IN_WIDTH))
+    traj = Trajectory(pos=s[..., 0:2], dir=s[..., 2:4], vel=s[..., 4:6], speed=s[..., 6], styles=s[..., 7:])
+    return traj, _bones_from_flat(x[..., INPUT.bones])
+
+
+def encode_output(out: Output) -> np.ndarray:
+    """Pack an Output into (..., 367) float32."""
+    samples = np.concatenate([out.traj.pos, out.traj.dir, out.traj.vel], axis=-1)
+    samples = samples.reshape(samples.shape[:-2] + (NUM_FUTURE_SAMPLES * TRAJ_OUT_WIDTH,))
+    return np.concatenate([samples, _bones_to_flat(out.bones), out.root, out.contacts], axis=-1).astype(np.float32)
+
+
+def decode_output(y: np.ndarray) -> Output:
+    s = y[..., OUTPUT.traj].reshape(y.shape[:-1] + (NUM_FUTURE_SAMPLES, TRAJ_OUT_WIDTH))
+    traj = Trajectory(pos=s[..., 0:2], dir=s[..., 2:4], vel=s[..., 4:6])
+    return Output(traj=traj, bones=_bones_from_flat(y[..., OUTPUT.bones]),
+                  root=y[..., OUTPUT.root], contacts=y[..., OUTPUT.contacts])
+
+
+def input_names() -> list[str]:
+    """Human-readable name of every input column (for plots, statistics and debugging)."""
+    names = [f"traj{k}.{f}" for k in range(NUM_SAMPLES)
+             for f in ("pos_x", "pos_z", "dir_x", "dir_z", "vel_x", "vel_z", "speed", *STYLE_NAMES)]
+    return names + _bone_names()
+
+
+def output_names() -> list[str]:
+    names = [f"traj{k + ROOT_SAMPLE}.{f}" for k in range(NUM_FUTURE_SAMPLES)
+             for f in ("pos_x", "pos_z", "dir_x", "dir_z", "vel_x", "vel_z")]
+    return names + _bone_names() + ["root.dx", "root.dyaw", "root.dz"] + [f"contact.{s}" for s in CONTACT_SITES]
+
+
+def _bone_names() -> list[str]:
+    return [f"{b}.{f}{a}" for b in BONE_NAMES for f in ("pos", "fwd", "up", "vel") for a in "xyz"]

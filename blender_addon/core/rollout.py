@@ -1,0 +1,162 @@
+"""The autoregressive loop: authored timelines in, per-frame poses out.
+
+The network runs at 60 Hz; every step is one batched call for all characters
+(a pack of wolves costs one network call per frame). The 60 Hz states are
+then resampled to the scene's frame rate, so the authored timing holds at 24,
+25, 30, 50 or 60 fps. The loop is deterministic: the same inputs give the same
+poses, bit for bit, on one machine.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import axes, skeleton
+from .control_signal import (DEFAULT_CONTROL, DEFAULT_CORRECTION, AuthoredSignal, TrajectoryBuffer,
+                             ground3, root_matrix)
+from .features import BUFFER_ROOT, FPS, BoneState, decode_output, encode_input
+from .rotations import make_continuous, matrix_from_axes, matrix_from_quat, normalize, quat_from_matrix, slerp
+
+
+@dataclass
+class Motion:
+    """One character's baked motion in Blender coordinates (metres, Z up)."""
+    fps: float
+    times: np.ndarray           # (F,) seconds from the start of the path
+    root_position: np.ndarray   # (F, 3) the root on the ground under the hips
+    root_rotation: np.ndarray   # (F, 4) quaternion (w, x, y, z): yaw of the root
+    positions: np.ndarray       # (F, 27, 3) world joint positions
+    rotations: np.ndarray       # (F, 27, 4) world joint rotations (w, x, y, z), identity = BVH rest frame
+    contacts: np.ndarray        # (F, 4) paw contact in [0, 1], order skeleton.CONTACT_SITES
+    bone_names: tuple = skeleton.BONE_NAMES
+
+    @property
+    def frames(self) -> int:
+        return len(self.times)
+
+
+@dataclass
+class _NetworkMotion:
+    """The same in the network frame, with rotation matrices, before conversion."""
+    duration: float             # seconds of the authored timeline
+    times: np.ndarray
+    root_position: np.ndarray   # (F, 3)
+    root_facing: np.ndarray     # (F, 2)
+    positions: np.ndarray       # (F, 27, 3)
+    rotations: np.ndarray       # (F, 27, 3, 3)
+    contacts: np.ndarray        # (F, 4)
+
+
+def contact_smoothstep(x: np.ndarray) -> np.ndarray:
+    """Soft contact from the raw network output (REFERENCE_IMPL.md §3.9: power 2,
+    threshold 0.25, so a raw 1 - sqrt(1/2) = 0.293 maps to 0.5)."""
+    x = 1.0 - (1.0 - np.clip(x, 0.0, 1.0)) ** 2
+    return np.where(x < 0.5, 0.5 * (2 * x) ** 2, 1.0 - 0.5 * (2 - 2 * x) ** 2)
+
+
+def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
+               correction: float = DEFAULT_CORRECTION) -> list[Motion]:
+    """Roll the network out along each timeline (one batched call per 60 Hz frame) and
+    return each character's motion sampled at `fps`, in Blender coordinates."""
+    return [_to_blender(_resample(m, fps), fps) for m in _rollout(engine, timelines, control, correction)]
+
+
+def _rollout(engine, timelines, control: float, correction: float) -> list[_NetworkMotion]:
+    authored = AuthoredSignal.from_timelines(timelines)
+    buffer = TrajectoryBuffer(authored)
+    n, frames = len(timelines), int(authored.frames.max())
+
+    # Start standing at the first point, facing along the path.
+    stand_pos, stand_rot = skeleton.standing_pose()
+    start = root_matrix(buffer.root_dir)
+    origin = ground3(buffer.root_pos)
+    world_rot = start[:, None] @ stand_rot
+    bones = BoneState(pos=stand_pos @ np.swapaxes(start, -1, -2) + origin[:, None],
+                      fwd=world_rot[..., :, 2], up=world_rot[..., :, 1], vel=np.zeros((n, skeleton.NUM_BONES, 3)))
+
+    rec_root = np.empty((n, frames, 2))
+    rec_facing = np.empty((n, frames, 2))
+    rec_pos = np.empty((n, frames, skeleton.NUM_BONES, 3))
+    rec_fwd = np.empty_like(rec_pos)
+    rec_up = np.empty_like(rec_pos)
+    rec_contacts = np.zeros((n, frames, len(skeleton.CONTACT_SITES)))
+
+    def record(k: int) -> None:
+        rec_root[:, k], rec_facing[:, k] = buffer.root_pos, buffer.root_dir
+        rec_pos[:, k], rec_fwd[:, k], rec_up[:, k] = bones.pos, bones.fwd, bones.up
+
+    record(0)
+    rec_contacts[:, 0] = 1.0  # standing on all fours
+    for k in range(frames - 1):
+        buffer.blend_toward(authored.window(k), control)
+
+        # Bones go in relative to the previous root, trajectory relative to the current one.
+        prev = root_matrix(buffer.dir[:, BUFFER_ROOT - 1])
+        prev_origin = ground3(buffer.pos[:, BUFFER_ROOT - 1])[:, None]
+        x = encode_input(buffer.network_samples(),
+                         BoneState(pos=(bones.pos - prev_origin) @ prev, fwd=bones.fwd @ prev,
+                                   up=bones.up @ prev, vel=bones.vel @ prev))
+        out = decode_output(engine.run(x).astype(np.float64))
+
+        current = root_matrix(buffer.root_dir)
+        current_t = np.swapaxes(current, -1, -2)
+        origin = ground3(buffer.root_pos)[:, None]
+        buffer.advance(out.root, out.traj, correction)
+
+        # Pose: predicted relative to the root before this step; positions smoothed
+        # against their velocity-integrated previous values.
+        target = out.bones.pos @ current_t + origin
+        bones.vel = out.bones.vel @ current_t
+        bones.pos = 0.5 * (bones.pos + bones.vel / FPS) + 0.5 * target
+        bones.fwd = normalize(out.bones.fwd) @ current_t
+        bones.up = normalize(out.bones.up, fallback=(0.0, 1.0, 0.0)) @ current_t
+        record(k + 1)
+        rec_contacts[:, k + 1] = contact_smoothstep(out.contacts)
+
+    motions = []
+    for b in range(n):
+        f = int(authored.frames[b])
+        height = authored.height[b, :f]
+        positions = rec_pos[b, :f].copy()
+        positions[..., 1] += height[:, None]  # flat-ground network, lifted onto the path's height
+        positions, rotations = skeleton.conform(positions, matrix_from_axes(rec_fwd[b, :f], rec_up[b, :f]))
+        motions.append(_NetworkMotion(duration=timelines[b].duration, times=np.arange(f) / FPS, root_position=ground3(rec_root[b, :f], height),
+                                      root_facing=rec_facing[b, :f], positions=positions, rotations=rotations,
+                                      contacts=rec_contacts[b, :f]))
+    return motions
+
+
+def _resample(m: _NetworkMotion, fps: float) -> _NetworkMotion:
+    """Sample the 60 Hz states at `fps`: lerp positions, slerp rotations, then rebuild
+    joint positions by forward kinematics so the skeleton stays rigid."""
+    times = np.arange(int(np.floor(m.duration * fps + 1e-6)) + 1) / fps
+    x = np.minimum(times * FPS, len(m.times) - 1)
+    if fps == FPS:  # no interpolation: keep the network's frames bit for bit
+        keep = slice(0, len(times))
+        return _NetworkMotion(m.duration, times, m.root_position[keep], m.root_facing[keep], m.positions[keep],
+                              m.rotations[keep], m.contacts[keep])
+    i0 = np.floor(x).astype(int)
+    i1 = np.minimum(i0 + 1, len(m.times) - 1)
+    f = x - i0
+
+    def lerp(a):
+        w = f.reshape((-1,) + (1,) * (a.ndim - 1))
+        return a[i0] * (1 - w) + a[i1] * w
+
+    quats = quat_from_matrix(m.rotations)
+    rotations = matrix_from_quat(slerp(quats[i0], quats[i1], f[:, None]))
+    hips = lerp(m.positions[:, skeleton.ROOT])
+    positions, rotations = skeleton.forward_kinematics(hips, skeleton.local_from_world(rotations))
+    return _NetworkMotion(duration=m.duration, times=times, root_position=lerp(m.root_position),
+                          root_facing=normalize(lerp(m.root_facing), fallback=(0.0, 1.0)),
+                          positions=positions, rotations=rotations, contacts=lerp(m.contacts))
+
+
+def _to_blender(m: _NetworkMotion, fps: float) -> Motion:
+    return Motion(fps=float(fps), times=m.times,
+                  root_position=axes.to_blender(m.root_position),
+                  root_rotation=make_continuous(quat_from_matrix(axes.rotations_to_blender(root_matrix(m.root_facing)))),
+                  positions=axes.to_blender(m.positions),
+                  rotations=make_continuous(quat_from_matrix(axes.rotations_to_blender(m.rotations))),
+                  contacts=m.contacts)
