@@ -1,0 +1,156 @@
+"""Run a MANN model file: with onnxruntime when it is importable, else in numpy.
+
+Both engines refuse a file whose metadata does not fit this add-on's layout
+(`mann_model.validate_metadata`) and compute the same function: (N, 516) raw
+inputs -> (N, 367) raw outputs, float32. onnxruntime is imported lazily, so
+this module imports (and the numpy engine works) without it.
+"""
+from __future__ import annotations
+
+import os
+import re
+
+import numpy as np
+
+from .errors import ModelError
+from .features import INPUT_DIM
+from .mann_model import (MannWeights, check_model_file, mann_weights_from_initializers, read_mann_file,
+                         validate_metadata)
+
+BACKENDS = ("auto", "onnxruntime", "numpy")
+
+
+def onnxruntime_available() -> bool:
+    try:
+        import onnxruntime  # noqa: F401
+    except Exception:  # ImportError, or a broken binary wheel (OSError on DLL load)
+        return False
+    return True
+
+
+class Engine:
+    """A loaded model: `run` maps (N, 516) float32 inputs to (N, 367) float32 outputs."""
+    backend = ""
+
+    def __init__(self, path: str | os.PathLike, metadata: dict[str, str]):
+        self.path = os.fspath(path)
+        self.metadata = dict(metadata)
+
+    @property
+    def is_stand_in(self) -> bool:
+        return self.metadata.get("mann.stand_in", "").strip().lower() == "true"
+
+    @property
+    def experts(self) -> int:
+        return int(self.metadata["mann.experts"])
+
+    def run(self, x: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != INPUT_DIM:
+            raise ValueError(f"expected inputs of shape (N, {INPUT_DIM}), got {x.shape}")
+        return self._forward(x)
+
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        stand_in = ", stand-in" if self.is_stand_in else ""
+        return f"<{type(self).__name__} {os.path.basename(self.path)!r}, {self.experts} experts{stand_in}>"
+
+
+def _short_reason(exc: Exception) -> str:
+    """The gist of an onnxruntime error, without its '[ONNXRuntimeError] : 7 : CODE :' prefix."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    text = re.sub(r"^\[ONNXRuntimeError\]\s*:\s*\d+\s*:\s*\w+\s*:\s*", "", text)
+    text = text.rsplit("failed:", 1)[-1].strip().rstrip(".")
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+class OnnxRuntimeEngine(Engine):
+    backend = "onnxruntime"
+
+    def __init__(self, path: str | os.PathLike, threads: int = 1):
+        import onnxruntime as ort
+
+        shown = check_model_file(path)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        try:
+            self._session = ort.InferenceSession(shown, sess_options=options,
+                                                 providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for bad files
+            raise ModelError(f"Model file '{shown}' is not a readable ONNX model ({_short_reason(exc)}).") from None
+        metadata = self._session.get_modelmeta().custom_metadata_map
+        validate_metadata(metadata, shown)
+        super().__init__(shown, metadata)
+        inputs = [i.name for i in self._session.get_inputs()]
+        outputs = [o.name for o in self._session.get_outputs()]
+        if inputs != ["x"] or "y" not in outputs:
+            raise ModelError(f"Model '{os.path.basename(shown)}' has inputs {inputs} and outputs {outputs}, "
+                             "but this add-on needs input 'x' and output 'y'.")
+
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        return self._session.run(["y"], {"x": x})[0]
+
+
+def _elu(h: np.ndarray) -> np.ndarray:
+    # expm1 only of the negative part, so large positive values cannot overflow.
+    return np.where(h > 0, h, np.expm1(np.minimum(h, 0)))
+
+
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+class NumpyEngine(Engine):
+    """The MANN forward pass in numpy, reading the weights straight from the ONNX file."""
+    backend = "numpy"
+
+    def __init__(self, path: str | os.PathLike):
+        initializers, metadata, _ = read_mann_file(path)
+        validate_metadata(metadata, path)
+        super().__init__(path, metadata)
+        self.weights: MannWeights = mann_weights_from_initializers(initializers, metadata, path)
+
+    @property
+    def experts(self) -> int:
+        return self.weights.experts
+
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        w = self.weights
+        xn = (x - w.x_mean) / w.x_std
+        g = _elu(xn[:, w.gating_indices] @ w.gate0_w + w.gate0_b)
+        g = _elu(g @ w.gate1_w + w.gate1_b)
+        blend = _softmax(g @ w.gate2_w + w.gate2_b)  # (N, E)
+        h = xn
+        for layer, (stacked, biases) in enumerate(w.expert_layers()):
+            every = (h @ stacked).reshape(len(h), w.experts, biases.shape[1])  # (N, E, out)
+            h = np.matmul(blend[:, None, :], every)[:, 0, :]  # blend-weighted sum over experts
+            h += blend @ biases
+            if layer < 2:
+                h = _elu(h)
+        return h * w.y_std + w.y_mean
+
+
+def load_engine(path: str | os.PathLike, threads: int = 1, backend: str = "auto") -> Engine:
+    """Load a model file; raises ModelError (one sentence) if it is missing, unreadable or does not fit.
+
+    backend: "onnxruntime", "numpy", or "auto" (onnxruntime when importable).
+    threads: onnxruntime's intra-op threads (the numpy engine uses numpy's BLAS as configured).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
+    if int(threads) < 1:
+        raise ValueError(f"threads must be at least 1, not {threads}")
+    if backend == "auto":
+        backend = "onnxruntime" if onnxruntime_available() else "numpy"
+    if backend == "numpy":
+        return NumpyEngine(path)
+    if not onnxruntime_available():
+        raise ModelError("The onnxruntime backend was asked for, but onnxruntime cannot be imported; "
+                         "use the numpy backend instead.")
+    return OnnxRuntimeEngine(path, threads=int(threads))

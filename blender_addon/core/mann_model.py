@@ -1,0 +1,379 @@
+"""The MANN model file: its ONNX graph, initializer names and metadata contract.
+
+This module is the single definition of what a model file holds. The trainer
+exports through `write_mann_onnx`, the numpy engine reads through
+`read_mann_weights`, and both engines refuse a file that `validate_metadata`
+rejects, so the three cannot drift apart.
+
+Forward pass (REFERENCE_IMPL.md §3.7, §4.1), with x the raw (N, 516) input:
+    xn = (x - x_mean) / x_std
+    g  = elu(xn[:, gating_indices] @ gate0_w + gate0_b)      (N, 32)
+    g  = elu(g @ gate1_w + gate1_b)                          (N, 32)
+    w  = softmax(g @ gate2_w + gate2_b)                      (N, E)
+    h  = sum_e w[:, e] * (h @ A_l[e]) + w @ expert{l}_b      for l = 0, 1, 2, ELU after 0 and 1
+    y  = h * y_std + y_mean                                  (N, 367)
+This equals MANN's per-sample blended weights W_l = sum_e w_e A_l[e]. All experts
+of a layer are stored side by side as expert{l}_w, shape (in, E * out), column
+e * out + o being expert e's output o, so the graph runs one GEMM per layer.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from .errors import ModelError
+from .features import (FPS, GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM,
+                       SAMPLE_OFFSETS, STYLE_NAMES)
+from .onnx_format import FLOAT, Node, OnnxFormatError, ValueInfo, read_model, write_model
+from .skeleton import BONE_NAMES
+
+OPSET = 17
+GATING_HIDDEN = 32
+DEFAULT_EXPERTS = 8
+DEFAULT_HIDDEN = 512
+NUM_LAYERS = 3
+OFFSET_TOLERANCE = 1e-4
+STAND_IN_TRAINED_ON = "nothing: random weights (stand-in for tests)"
+STAND_IN_LICENSE = "none needed: a stand-in with random weights, trained on no data"
+
+# Metadata keys a file must carry, in the order they are checked.
+REQUIRED_KEYS = ("mann.layout_version", "mann.input_dim", "mann.output_dim", "mann.styles",
+                 "mann.bones", "mann.fps", "mann.trajectory_offsets", "mann.gating_indices",
+                 "mann.experts")
+
+
+@dataclass
+class MannWeights:
+    """All parameters of a MANN, float32, laid out as the ONNX initializers of the same names."""
+    x_mean: np.ndarray     # (516,)
+    x_std: np.ndarray      # (516,)
+    y_mean: np.ndarray     # (367,)
+    y_std: np.ndarray      # (367,)
+    gate0_w: np.ndarray    # (22, 32)
+    gate0_b: np.ndarray    # (32,)
+    gate1_w: np.ndarray    # (32, 32)
+    gate1_b: np.ndarray    # (32,)
+    gate2_w: np.ndarray    # (32, E)
+    gate2_b: np.ndarray    # (E,)
+    expert0_w: np.ndarray  # (516, E * H)
+    expert0_b: np.ndarray  # (E, H)
+    expert1_w: np.ndarray  # (H, E * H)
+    expert1_b: np.ndarray  # (E, H)
+    expert2_w: np.ndarray  # (H, E * 367)
+    expert2_b: np.ndarray  # (E, 367)
+    gating_indices: np.ndarray = field(default_factory=lambda: GATING_INDICES.copy())  # (22,) int64
+
+    @property
+    def experts(self) -> int:
+        return self.gate2_b.shape[0]
+
+    @property
+    def hidden(self) -> int:
+        return self.expert0_b.shape[1]
+
+    def expert_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(expert{l}_w, expert{l}_b) for l = 0, 1, 2."""
+        return [(getattr(self, f"expert{l}_w"), getattr(self, f"expert{l}_b")) for l in range(NUM_LAYERS)]
+
+    def expert_matrices(self, layer: int) -> np.ndarray:
+        """Layer `layer`'s experts as (E, in, out): a view of expert{layer}_w."""
+        stacked = getattr(self, f"expert{layer}_w")
+        return stacked.reshape(stacked.shape[0], self.experts, -1).transpose(1, 0, 2)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The initializers of the model file, by name."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def expected_shapes(self) -> dict[str, tuple[int, ...]]:
+        e, h = self.experts, self.hidden
+        return {"x_mean": (INPUT_DIM,), "x_std": (INPUT_DIM,), "y_mean": (OUTPUT_DIM,),
+                "y_std": (OUTPUT_DIM,), "gate0_w": (len(GATING_INDICES), GATING_HIDDEN),
+                "gate0_b": (GATING_HIDDEN,), "gate1_w": (GATING_HIDDEN, GATING_HIDDEN),
+                "gate1_b": (GATING_HIDDEN,), "gate2_w": (GATING_HIDDEN, e), "gate2_b": (e,),
+                "expert0_w": (INPUT_DIM, e * h), "expert0_b": (e, h),
+                "expert1_w": (h, e * h), "expert1_b": (e, h),
+                "expert2_w": (h, e * OUTPUT_DIM), "expert2_b": (e, OUTPUT_DIM),
+                "gating_indices": (len(GATING_INDICES),)}
+
+    def shape_problem(self) -> str | None:
+        """The first array whose shape does not fit the others, as a phrase, or None."""
+        for name, shape in self.expected_shapes().items():
+            actual = np.shape(getattr(self, name))
+            if actual != shape:
+                return f"'{name}' has shape {actual}, expected {shape}"
+        return None
+
+
+def stack_expert_matrices(alphas: np.ndarray) -> np.ndarray:
+    """(E, in, out) expert weight matrices -> the stored (in, E * out) layout."""
+    e, n_in, n_out = alphas.shape
+    return np.ascontiguousarray(np.transpose(alphas, (1, 0, 2)).reshape(n_in, e * n_out), dtype=np.float32)
+
+
+# --------------------------------------------------------------------------- metadata
+
+def standard_metadata(experts: int, hidden: int, trained_on: str, license: str,
+                      stand_in: bool) -> dict[str, str]:
+    """The metadata_props of a model built for this add-on's feature layout."""
+    return {
+        "mann.layout_version": LAYOUT_VERSION,
+        "mann.input_dim": str(INPUT_DIM),
+        "mann.output_dim": str(OUTPUT_DIM),
+        "mann.styles": ",".join(STYLE_NAMES),
+        "mann.bones": ",".join(BONE_NAMES),
+        "mann.fps": str(FPS),
+        "mann.trajectory_offsets": ",".join(f"{t:.6f}" for t in SAMPLE_OFFSETS),
+        "mann.gating_indices": ",".join(str(int(i)) for i in GATING_INDICES),
+        "mann.experts": str(int(experts)),
+        "mann.hidden": str(int(hidden)),
+        "mann.trained_on": trained_on,
+        "mann.license": license,
+        "mann.stand_in": "true" if stand_in else "false",
+    }
+
+
+def _display_name(path: str | os.PathLike) -> str:
+    return os.path.basename(os.fspath(path)) or os.fspath(path)
+
+
+def _parse(metadata: dict[str, str], key: str, model: str, convert):
+    try:
+        return convert(metadata[key])
+    except (ValueError, TypeError):
+        raise ModelError(f"Model '{model}' has an unreadable '{key}' value: '{metadata[key]}'.") from None
+
+
+def _names(text: str) -> list[str]:
+    return [n.strip() for n in text.split(",")] if text.strip() else []
+
+
+def _ints(text: str) -> list[int]:
+    return [int(v) for v in _names(text)]
+
+
+def _floats(text: str) -> list[float]:
+    values = [float(v) for v in _names(text)]
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(text)
+    return values
+
+
+def _compare_lists(model: str, what: str, found: list, expected: list,
+                   item=lambda v: f"'{v}'", list_counts: bool = False) -> None:
+    """Raise naming the first difference between the model's list and this add-on's."""
+    if len(found) != len(expected):
+        def listed(values):  # short lists (styles) are spelt out, long ones (bones) only counted
+            return f" ({', '.join(map(str, values))})" if list_counts else ""
+        raise ModelError(f"Model '{model}' was built for {len(found)} {what}{listed(found)}, "
+                         f"but this add-on uses {len(expected)}{listed(expected)}.")
+    for i, (a, b) in enumerate(zip(found, expected)):
+        if a != b:
+            raise ModelError(f"Model '{model}' does not fit this add-on, as its {what} do not match: "
+                             f"expected {item(b)} at position {i}, found {item(a)}.")
+
+
+def validate_metadata(metadata: dict[str, str], path: str | os.PathLike) -> None:
+    """Raise ModelError naming the first way `metadata` does not fit this add-on's layout."""
+    model = _display_name(path)
+    for key in REQUIRED_KEYS:
+        if key not in metadata:
+            raise ModelError(f"Model '{model}' lacks the metadata key '{key}', "
+                             "so it was not exported for this add-on.")
+
+    version = metadata["mann.layout_version"].strip()
+    if version != LAYOUT_VERSION:
+        raise ModelError(f"Model '{model}' uses feature layout version {version}, "
+                         f"but this add-on uses version {LAYOUT_VERSION}.")
+    input_dim = _parse(metadata, "mann.input_dim", model, int)
+    if input_dim != INPUT_DIM:
+        raise ModelError(f"Model '{model}' takes {input_dim} inputs, but this add-on provides {INPUT_DIM}.")
+    output_dim = _parse(metadata, "mann.output_dim", model, int)
+    if output_dim != OUTPUT_DIM:
+        raise ModelError(f"Model '{model}' gives {output_dim} outputs, but this add-on expects {OUTPUT_DIM}.")
+
+    _compare_lists(model, "styles", _names(metadata["mann.styles"]), list(STYLE_NAMES), list_counts=True)
+    _compare_lists(model, "bones", _names(metadata["mann.bones"]), list(BONE_NAMES))
+
+    fps = _parse(metadata, "mann.fps", model, float)
+    if fps != FPS:
+        raise ModelError(f"Model '{model}' runs at {fps:g} frames per second, but this add-on runs at {FPS}.")
+
+    offsets = _parse(metadata, "mann.trajectory_offsets", model, _floats)
+    if len(offsets) != len(SAMPLE_OFFSETS):
+        raise ModelError(f"Model '{model}' uses {len(offsets)} trajectory samples, "
+                         f"but this add-on uses {len(SAMPLE_OFFSETS)}.")
+    for i, (found, expected) in enumerate(zip(offsets, SAMPLE_OFFSETS)):
+        if abs(found - expected) > OFFSET_TOLERANCE:
+            raise ModelError(f"Model '{model}' samples its trajectory at other times: expected "
+                             f"{expected:+.6f} s at sample {i}, found {found:+.6f} s.")
+
+    gating = _parse(metadata, "mann.gating_indices", model, _ints)
+    _compare_lists(model, "gating inputs", gating, [int(i) for i in GATING_INDICES], item=lambda i: f"input {i}")
+
+    experts = _parse(metadata, "mann.experts", model, int)
+    if experts < 1:
+        raise ModelError(f"Model '{model}' has an unreadable 'mann.experts' value: '{metadata['mann.experts']}'.")
+
+
+# --------------------------------------------------------------------------- graph
+
+def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]]:
+    """The ONNX nodes and initializers computing the forward pass in the module docstring."""
+    constants = {"blend_axes": np.array([1], np.int64),   # ReduceSum over the experts
+                 "expert_axis": np.array([2], np.int64)}  # (N, E) -> (N, E, 1)
+    nodes = [
+        Node("Sub", ["x", "x_mean"], ["x_centred"], "normalise_sub"),
+        Node("Div", ["x_centred", "x_std"], ["xn"], "normalise_div"),
+        Node("Gather", ["xn", "gating_indices"], ["gate_in"], "gating_inputs", {"axis": 1}),
+    ]
+    gate = "gate_in"
+    for l in range(3):
+        nodes += [Node("MatMul", [gate, f"gate{l}_w"], [f"gate{l}_mm"], f"gate{l}_matmul"),
+                  Node("Add", [f"gate{l}_mm", f"gate{l}_b"], [f"gate{l}_pre"], f"gate{l}_add")]
+        gate = f"gate{l}_pre"
+        if l < 2:
+            nodes.append(Node("Elu", [gate], [f"gate{l}_out"], f"gate{l}_elu", {"alpha": 1.0}))
+            gate = f"gate{l}_out"
+    nodes += [Node("Softmax", [gate], ["blend"], "gate_softmax", {"axis": -1}),
+              Node("Unsqueeze", ["blend", "expert_axis"], ["blend_3d"], "blend_unsqueeze")]
+
+    h = "xn"
+    for l, (stacked, biases) in enumerate(weights.expert_layers()):
+        constants[f"expert{l}_shape"] = np.array([-1, weights.experts, biases.shape[1]], np.int64)
+        nodes += [
+            # Every expert's output at once, then the blend-weighted sum over experts.
+            Node("MatMul", [h, f"expert{l}_w"], [f"layer{l}_all"], f"layer{l}_matmul"),
+            Node("Reshape", [f"layer{l}_all", f"expert{l}_shape"], [f"layer{l}_split"], f"layer{l}_reshape"),
+            Node("Mul", [f"layer{l}_split", "blend_3d"], [f"layer{l}_weighted"], f"layer{l}_weight"),
+            Node("ReduceSum", [f"layer{l}_weighted", "blend_axes"], [f"layer{l}_mixed"], f"layer{l}_sum",
+                 {"keepdims": 0}),
+            Node("MatMul", ["blend", f"expert{l}_b"], [f"layer{l}_bias"], f"layer{l}_bias"),
+            Node("Add", [f"layer{l}_mixed", f"layer{l}_bias"], [f"layer{l}_pre"], f"layer{l}_add"),
+        ]
+        h = f"layer{l}_pre"
+        if l < 2:
+            nodes.append(Node("Elu", [h], [f"layer{l}_out"], f"layer{l}_elu", {"alpha": 1.0}))
+            h = f"layer{l}_out"
+    nodes += [Node("Mul", [h, "y_std"], ["y_scaled"], "denormalise_mul"),
+              Node("Add", ["y_scaled", "y_mean"], ["y"], "denormalise_add")]
+    arrays = {name: np.asarray(v, np.int64 if name == "gating_indices" else np.float32)
+              for name, v in weights.arrays().items()}
+    return nodes, {**arrays, **constants}
+
+
+def write_mann_onnx(path: str | os.PathLike, weights: MannWeights, metadata: dict[str, str]) -> None:
+    """Write `weights` as the MANN ONNX graph (input `x` [N, 516], output `y` [N, 367])."""
+    problem = weights.shape_problem()
+    if problem:
+        raise ValueError(f"MANN weights do not fit together: {problem}")
+    for key, value in (("mann.experts", weights.experts), ("mann.hidden", weights.hidden)):
+        if key in metadata and int(metadata[key]) != value:
+            raise ValueError(f"metadata {key}={metadata[key]} but the weights have {value}")
+    nodes, initializers = _mann_graph(weights)
+    write_model(path, nodes, initializers,
+                inputs=[ValueInfo("x", FLOAT, ("N", INPUT_DIM))],
+                outputs=[ValueInfo("y", FLOAT, ("N", OUTPUT_DIM))],
+                metadata=metadata, opset=OPSET)
+
+
+# --------------------------------------------------------------------------- reading
+
+def check_model_file(path: str | os.PathLike) -> str:
+    """The path as a string, or a ModelError if there is no such file."""
+    shown = os.fspath(path)
+    if not os.path.exists(shown):
+        raise ModelError(f"Model file '{shown}' does not exist.")
+    if not os.path.isfile(shown):
+        raise ModelError(f"Model file '{shown}' is not a file.")
+    return shown
+
+
+def read_mann_file(path: str | os.PathLike):
+    """read_model(path), with every failure turned into a one-sentence ModelError."""
+    shown = check_model_file(path)
+    try:
+        return read_model(shown)
+    except OSError as exc:
+        raise ModelError(f"Model file '{shown}' could not be read ({exc.strerror or exc}).") from None
+    except OnnxFormatError as exc:
+        raise ModelError(f"Model file '{shown}' is not a readable ONNX model ({exc}).") from None
+
+
+def mann_weights_from_initializers(initializers: dict[str, np.ndarray], metadata: dict[str, str],
+                                   path: str | os.PathLike) -> MannWeights:
+    """Collect a model file's initializers into MannWeights, checking that they fit together."""
+    model = _display_name(path)
+    names = [f.name for f in fields(MannWeights)]
+    for name in names:
+        if name not in initializers:
+            raise ModelError(f"Model '{model}' lacks the weight '{name}', so it is not a MANN of this add-on.")
+    arrays = {n: initializers[n].astype(np.int64 if n == "gating_indices" else np.float32, copy=False)
+              for n in names}
+    weights = MannWeights(**arrays)
+    if weights.gate2_b.ndim != 1 or weights.expert0_b.ndim != 2:
+        raise ModelError(f"Model '{model}' has weights of unexpected rank.")
+    problem = weights.shape_problem()
+    if problem:
+        raise ModelError(f"Model '{model}' has weights that do not fit together: {problem}.")
+    stated = metadata.get("mann.experts")
+    if stated is not None and stated.strip() != str(weights.experts):
+        raise ModelError(f"Model '{model}' states {stated} experts in its metadata, "
+                         f"but its weights hold {weights.experts}.")
+    return weights
+
+
+def read_mann_weights(path: str | os.PathLike) -> tuple[MannWeights, dict[str, str]]:
+    """The weights and metadata of a model file (the layout is not validated here)."""
+    initializers, metadata, _ = read_mann_file(path)
+    return mann_weights_from_initializers(initializers, metadata, path), metadata
+
+
+# --------------------------------------------------------------------------- stand-ins
+
+def random_mann_weights(seed: int, experts: int = DEFAULT_EXPERTS, hidden: int = DEFAULT_HIDDEN,
+                        x_mean=None, x_std=None, y_mean=None, y_std=None) -> MannWeights:
+    """A STAND-IN MANN with random weights, for tests and benchmarks; it has learnt nothing.
+
+    Initialised as MANN does (experts uniform in +-sqrt(6 / (in * out)), gating
+    Glorot, biases 0). That init shrinks activations layer by layer (each layer
+    scales the variance by about 2 / out), so no extra scaling is needed: the
+    outputs stay within 1e-3 y_std of y_mean at the thesis size (4e-3 at 64
+    hidden), and a rollout driven by a stand-in holds the mean pose instead of
+    exploding. Statistics default to zero mean and unit std.
+    """
+    rng = np.random.default_rng(seed)
+
+    def uniform(bound: float, shape) -> np.ndarray:
+        return (rng.random(shape, dtype=np.float32) * 2 - 1) * np.float32(bound)
+
+    def glorot(n_in: int, n_out: int) -> np.ndarray:
+        return uniform(math.sqrt(6 / (n_in + n_out)), (n_in, n_out))
+
+    def experts_of(n_in: int, n_out: int) -> np.ndarray:
+        return uniform(math.sqrt(6 / (n_in * n_out)), (n_in, experts * n_out))
+
+    def stat(value, size: int, default: float) -> np.ndarray:
+        return np.full(size, default, np.float32) if value is None else np.asarray(value, np.float32).reshape(size)
+
+    gates = (len(GATING_INDICES), GATING_HIDDEN, GATING_HIDDEN, experts)
+    dims = (INPUT_DIM, hidden, hidden, OUTPUT_DIM)
+    arrays = {}
+    for l in range(NUM_LAYERS):
+        arrays[f"gate{l}_w"] = glorot(gates[l], gates[l + 1])
+        arrays[f"gate{l}_b"] = np.zeros(gates[l + 1], np.float32)
+        arrays[f"expert{l}_w"] = experts_of(dims[l], dims[l + 1])
+        arrays[f"expert{l}_b"] = np.zeros((experts, dims[l + 1]), np.float32)
+    return MannWeights(x_mean=stat(x_mean, INPUT_DIM, 0.0), x_std=stat(x_std, INPUT_DIM, 1.0),
+                       y_mean=stat(y_mean, OUTPUT_DIM, 0.0), y_std=stat(y_std, OUTPUT_DIM, 1.0), **arrays)
+
+
+def write_stand_in_model(path: str | os.PathLike, seed: int = 0, experts: int = DEFAULT_EXPERTS,
+                         hidden: int = DEFAULT_HIDDEN, **stats) -> None:
+    """Write a STAND-IN model (random weights, marked `mann.stand_in = true`) for tests and benchmarks."""
+    weights = random_mann_weights(seed, experts, hidden, **stats)
+    metadata = standard_metadata(experts, hidden, trained_on=STAND_IN_TRAINED_ON,
+                                 license=STAND_IN_LICENSE, stand_in=True)
+    write_mann_onnx(path, weights, metadata)
