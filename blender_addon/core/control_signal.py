@@ -70,6 +70,12 @@ def turn(facing: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.stack([c * fx + s * fz, -s * fx + c * fz], axis=-1)
 
 
+def yaw_between(start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Signed angle (radians) that `turn` needs to rotate direction `start` onto `end`."""
+    cross = start[..., 1] * end[..., 0] - start[..., 0] * end[..., 1]
+    return np.arctan2(cross, np.sum(start * end, axis=-1))
+
+
 def root_matrix(facing: np.ndarray) -> np.ndarray:
     """3D rotation (..., 3, 3) of a root frame facing `facing` (x, z)."""
     fx, fz = facing[..., 0], facing[..., 1]

@@ -71,7 +71,7 @@ def parse_path(data, source: str = "the path") -> PathSpec:
     motion_times = np.zeros(len(points))
     names = []
     for i, point in enumerate(points):
-        where = f"Control point {i} of {source}"
+        where = f"Control point {i + 1} of {source}"
         if not isinstance(point, dict):
             raise PathError(f"{where} must be a JSON object.")
         pos = point.get("position")

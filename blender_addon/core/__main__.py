@@ -1,0 +1,152 @@
+"""Command line: `python -m blender_addon.core synthesize|bench ...`.
+
+Bad input ends with one sentence on stderr and exit status 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import sys
+import time
+
+# One BLAS thread: on small machines numpy's threaded BLAS makes the numpy engine's
+# small matrix products several times slower (must be set before numpy loads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from .errors import MannError
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1, not {text}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
+    return value
+
+
+def _threads(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {text}")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m blender_addon.core",
+                                     description="MANN quadruped animation engine (no Blender needed).")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def model_options(p):
+        p.add_argument("--model", help="model .onnx (default: the bundled model)")
+        p.add_argument("--threads", type=_threads, default=1, help="inference threads (default 1)")
+        p.add_argument("--engine", choices=("auto", "onnxruntime", "numpy"), default="auto",
+                       help="inference engine (default: onnxruntime when installed, else numpy)")
+
+    syn = sub.add_parser("synthesize", help="roll the network out along a path.json and write poses.npz")
+    syn.add_argument("path", help="path.json (version 1, Blender coordinates)")
+    syn.add_argument("--out", required=True, help="output poses .npz")
+    syn.add_argument("--fps", type=_positive, default=60.0, help="frame rate of the written poses (default 60)")
+    syn.add_argument("--control", type=_fraction, default=0.6, help="path control tau in [0, 1] (default 0.6)")
+    syn.add_argument("--correction", type=_fraction, default=0.6,
+                     help="prediction correction rho in [0, 1] (default 0.6)")
+    model_options(syn)
+
+    bench = sub.add_parser("bench", help="measure network time per frame and rollout frames per second")
+    bench.add_argument("--seconds", type=_positive, default=10.0, help="length of the benchmark path (default 10 s)")
+    bench.add_argument("--wolves", type=_threads, default=8, help="characters in the batched run (default 8)")
+    model_options(bench)
+    return parser
+
+
+def _synthesize(args) -> None:
+    from .io import read_path, write_poses
+    from .model_files import open_model
+    from .rollout import synthesize
+
+    timeline = read_path(args.path).timeline()
+    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine)
+    if notice:
+        print(f"note: {notice}")
+    start = time.perf_counter()
+    (motion,) = synthesize(engine, [timeline], fps=args.fps, control=args.control, correction=args.correction)
+    elapsed = time.perf_counter() - start
+    write_poses(args.out, motion)
+    network_frames = int(np.ceil(timeline.duration * 60 - 1e-9)) + 1
+    print(f"Wrote {args.out}: {motion.frames} frames at {args.fps:g} fps ({timeline.duration:.2f} s of motion), "
+          f"model {os.path.basename(engine.path)} ({'STAND-IN, ' if engine.is_stand_in else ''}{engine.backend}), "
+          f"{network_frames / elapsed:.0f} network frames/s.")
+
+
+def _bench_path(seconds: float, seed: int):
+    """A random wandering walk, one control point per second."""
+    from .timeline import Timeline
+    rng = np.random.default_rng(seed)
+    n = max(2, int(math.ceil(seconds)) + 1)
+    heading = np.cumsum(rng.normal(scale=0.6, size=n))
+    steps = np.stack([np.cos(heading), np.sin(heading), np.zeros(n)], -1) * rng.uniform(0.6, 2.0, size=(n, 1))
+    positions = np.cumsum(steps, axis=0) - steps[0]
+    styles = np.zeros((n, 9))
+    styles[:, 1] = 1.0
+    return Timeline(positions, styles, np.zeros(n))
+
+
+def _time_calls(fn, repeats: int) -> float:
+    """Median seconds per call."""
+    fn()  # warm up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+def _bench(args) -> None:
+    from .model_files import open_model
+    from .rollout import synthesize
+
+    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+          f"numpy {np.__version__}")
+    print(f"model: {os.path.basename(engine.path)}, {engine.experts} experts, hidden {engine.metadata.get('mann.hidden')}, "
+          f"engine {engine.backend}, {args.threads} thread(s)")
+    if notice:
+        print(f"note: {notice} (speed does not depend on the weights)")
+    rng = np.random.default_rng(0)
+    for batch in (1, args.wolves):
+        x = rng.normal(size=(batch, 516)).astype(np.float32)
+        ms = _time_calls(lambda: engine.run(x), 200) * 1e3
+        print(f"network, {batch} character(s) per call: {ms:.3f} ms per call, {ms / batch:.3f} ms per character-frame "
+              f"(thesis: 2 ms per frame)")
+    for wolves in (1, args.wolves):
+        timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
+        frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
+        start = time.perf_counter()
+        synthesize(engine, timelines, fps=60)
+        elapsed = time.perf_counter() - start
+        print(f"rollout, {wolves} character(s), {args.seconds:g} s paths: {frames / elapsed:.0f} character-frames/s "
+              f"({frames / elapsed / 60:.1f}x real time per character)")
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        {"synthesize": _synthesize, "bench": _bench}[args.command](args)
+    except MannError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""The autoregressive rollout: determinism, batching, resampling, stability.
+
+All models here are STAND-INs with random weights (centred on the standing pose
+gliding forward): these tests check the machinery, not the quality of motion.
+"""
+import numpy as np
+import pytest
+
+from blender_addon.core import axes, skeleton
+from blender_addon.core.control_signal import normalise_styles, style_gate
+from blender_addon.core.engine import load_engine
+from blender_addon.core.mann_model import write_stand_in_model
+from blender_addon.core.model_files import _stand_in_statistics
+from blender_addon.core.rollout import contact_smoothstep, synthesize
+from blender_addon.core.rotations import matrix_from_quat
+from blender_addon.core.timeline import Timeline
+
+
+@pytest.fixture(scope="module")
+def walking_stand_in(tmp_path_factory):
+    """A small STAND-IN (random weights) whose outputs centre on a plausible walking state."""
+    path = tmp_path_factory.mktemp("models") / "walking_stand_in.onnx"
+    write_stand_in_model(path, seed=3, experts=4, hidden=64, **_stand_in_statistics())
+    return path
+
+
+def random_timeline(seed, points=8, cyclic=False):
+    rng = np.random.default_rng(seed)
+    positions = np.cumsum(rng.normal(scale=1.0, size=(points, 3)) * [1, 1, 0], axis=0)
+    styles = rng.random((points, 9)) * (rng.random((points, 9)) < 0.3)
+    motion = np.where(rng.random(points) < 0.3, rng.uniform(0, 2, points), 0.0)
+    return Timeline(positions, styles, motion, cyclic=cyclic, time_interval=float(rng.uniform(0.5, 1.5)))
+
+
+def test_style_gate_never_produces_nan():
+    styles = np.array([[1.0, 0, 0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0.6, 0.5, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0, 0, 0, 0],
+                       [0, 0, 0, 1.0 + 1e-7, 0, 0, 0, 0, 0]])
+    gate = style_gate(styles)
+    assert np.all(np.isfinite(gate)) and gate[2] == 1.0 and gate[0] == 0.0 and gate[3] == 0.0
+    assert np.allclose(normalise_styles(np.zeros((2, 9))).sum(-1), 1.0)
+
+
+def test_contact_smoothstep_matches_the_reference_curve():
+    assert contact_smoothstep(np.array(1 - np.sqrt(0.5))) == pytest.approx(0.5)
+    assert contact_smoothstep(np.array([-1.0, 0.0, 1.0, 2.0])).tolist() == [0.0, 0.0, 1.0, 1.0]
+
+
+def test_rollout_is_deterministic_and_well_formed(walking_stand_in):
+    engine = load_engine(walking_stand_in)
+    timeline = random_timeline(0)
+    a, = synthesize(engine, [timeline])
+    b, = synthesize(engine, [timeline])
+    for field in ("positions", "rotations", "contacts", "root_position", "root_rotation"):
+        assert np.array_equal(getattr(a, field), getattr(b, field)), field
+    frames = int(np.floor(timeline.duration * 60 + 1e-6)) + 1
+    assert a.positions.shape == (frames, 27, 3) and a.rotations.shape == (frames, 27, 4)
+    assert a.contacts.shape == (frames, 4) and np.all((a.contacts >= 0) & (a.contacts <= 1))
+    assert np.allclose(np.linalg.norm(a.rotations, axis=-1), 1.0)
+    assert np.all(np.sum(a.rotations[1:] * a.rotations[:-1], -1) >= 0)  # continuous quaternion signs
+
+
+def test_the_first_frame_stands_at_the_first_point_facing_along_the_path(walking_stand_in):
+    timeline = Timeline(np.array([[2.0, 1.0, 0.0], [2.0, 3.0, 0.0], [2.0, 5.0, 0.0]]), time_interval=1.0)
+    m, = synthesize(load_engine(walking_stand_in), [timeline])
+    assert np.allclose(m.root_position[0], [2.0, 1.0, 0.0])
+    # The network's forward +Z, turned into Blender coordinates, points along +Y here.
+    forward = matrix_from_quat(m.root_rotation[0]) @ axes.to_blender([0.0, 0.0, 1.0])
+    assert np.allclose(forward, [0.0, 1.0, 0.0], atol=1e-6)
+    stand, _ = skeleton.standing_pose()
+    assert m.positions[0, 0, 2] == pytest.approx(stand[0, 1])
+
+
+def test_poses_are_rigid_so_a_rig_reproduces_them(walking_stand_in):
+    m, = synthesize(load_engine(walking_stand_in), [random_timeline(1)], fps=30)
+    offsets = axes.to_blender(skeleton.OFFSETS)
+    rot = matrix_from_quat(m.rotations)
+    parents = skeleton.PARENTS[1:]
+    predicted = m.positions[:, parents] + np.einsum("fjab,jb->fja", rot[:, parents], offsets[1:])
+    assert np.abs(predicted - m.positions[:, 1:]).max() < 1e-6
+
+
+@pytest.mark.parametrize("fps", [24, 25, 30, 50, 60])
+def test_resampling_keeps_the_authored_timing(walking_stand_in, fps):
+    timeline = random_timeline(2)
+    m, = synthesize(load_engine(walking_stand_in), [timeline], fps=fps)
+    assert m.fps == fps
+    assert np.allclose(np.diff(m.times), 1 / fps)
+    assert m.times[-1] <= timeline.duration + 1e-9 and timeline.duration - m.times[-1] < 1 / fps
+    ref, = synthesize(load_engine(walking_stand_in), [timeline], fps=60)
+    # Frames that fall on 60 Hz instants equal the 60 Hz rollout.
+    common = np.flatnonzero(np.isclose((m.times * 60) % 1, 0) | np.isclose((m.times * 60) % 1, 1))
+    idx = np.round(m.times[common] * 60).astype(int)
+    assert np.abs(m.positions[common] - ref.positions[idx]).max() < 1e-6
+
+
+def test_a_batch_equals_single_rollouts(walking_stand_in):
+    engine = load_engine(walking_stand_in)
+    timelines = [random_timeline(seed, points=4 + seed, cyclic=seed % 2 == 1) for seed in range(4)]
+    batched = synthesize(engine, timelines)
+    for timeline, motion in zip(timelines, batched):
+        single, = synthesize(engine, [timeline])
+        assert motion.frames == single.frames
+        assert np.abs(motion.positions - single.positions).max() < 1e-4
+        assert np.abs(motion.contacts - single.contacts).max() < 1e-4
+
+
+def test_a_pack_costs_one_network_call_per_frame(walking_stand_in):
+    engine = load_engine(walking_stand_in)
+    calls = []
+    run = engine.run
+    engine.run = lambda x: calls.append(x.shape[0]) or run(x)
+    timelines = [random_timeline(seed) for seed in range(3)]
+    synthesize(engine, timelines)
+    frames = max(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
+    assert calls == [3] * (frames - 1)
+
+
+def test_onnxruntime_and_numpy_give_the_same_poses(walking_stand_in):
+    timeline = random_timeline(5)
+    ort, = synthesize(load_engine(walking_stand_in, backend="onnxruntime"), [timeline])
+    npy, = synthesize(load_engine(walking_stand_in, backend="numpy"), [timeline])
+    assert np.abs(ort.positions - npy.positions).max() < 1e-4
+
+
+@pytest.mark.slow
+def test_ten_minutes_on_a_random_path_stay_finite(walking_stand_in):
+    rng = np.random.default_rng(7)
+    n = 400
+    positions = np.cumsum(rng.normal(scale=1.2, size=(n, 3)) * [1, 1, 0], axis=0)
+    styles = np.eye(9)[rng.integers(0, 9, n)]
+    motion = np.where(rng.random(n) < 0.2, rng.uniform(0, 5, n), 0.0)
+    timeline = Timeline(positions, styles, motion, time_interval=1.0)
+    assert timeline.duration >= 600
+    m, = synthesize(load_engine(walking_stand_in), [timeline], fps=30)
+    assert np.all(np.isfinite(m.positions)) and np.all(np.isfinite(m.rotations))
+    # Plausible: the skeleton stays attached to its root, near the ground.
+    hips_to_root = np.linalg.norm(m.positions[:, 0, :2] - m.root_position[:, :2], axis=-1)
+    assert hips_to_root.max() < 1.0 and np.abs(m.positions[..., 2]).max() < 2.0
