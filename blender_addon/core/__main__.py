@@ -135,7 +135,7 @@ def _bench(args) -> None:
         synthesize(engine, timelines, fps=60)
         elapsed = time.perf_counter() - start
         print(f"rollout, {wolves} character(s), {args.seconds:g} s paths: {frames / elapsed:.0f} character-frames/s "
-              f"({frames / elapsed / 60:.1f}x real time per character)")
+              f"({frames / elapsed / 60:.1f} s of animation per second)")
 
 
 def main(argv=None) -> int:
