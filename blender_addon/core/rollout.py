@@ -59,10 +59,23 @@ def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CON
                correction: float = DEFAULT_CORRECTION) -> list[Motion]:
     """Roll the network out along each timeline (one batched call per 60 Hz frame) and
     return each character's motion sampled at `fps`, in Blender coordinates."""
-    return [_to_blender(_resample(m, fps), fps) for m in _rollout(engine, timelines, control, correction)]
+    steps = synthesize_steps(engine, timelines, fps, control, correction)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
 
 
-def _rollout(engine, timelines, control: float, correction: float) -> list[_NetworkMotion]:
+def synthesize_steps(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
+                     correction: float = DEFAULT_CORRECTION, report_every: int = 60):
+    """`synthesize` as a generator: yields the fraction done every `report_every` network
+    frames (for progress bars and cancelling) and returns the motions."""
+    motions = yield from _rollout(engine, timelines, control, correction, report_every)
+    return [_to_blender(_resample(m, fps), fps) for m in motions]
+
+
+def _rollout(engine, timelines, control: float, correction: float, report_every: int):
     authored = AuthoredSignal.from_timelines(timelines)
     buffer = TrajectoryBuffer(authored)
     n, frames = len(timelines), int(authored.frames.max())
@@ -113,6 +126,8 @@ def _rollout(engine, timelines, control: float, correction: float) -> list[_Netw
         bones.up = normalize(out.bones.up, fallback=(0.0, 1.0, 0.0)) @ current_t
         record(k + 1)
         rec_contacts[:, k + 1] = contact_smoothstep(out.contacts)
+        if (k + 1) % report_every == 0:
+            yield (k + 1) / frames
 
     motions = []
     for b in range(n):

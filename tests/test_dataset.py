@@ -1,0 +1,80 @@
+"""Training samples agree with the run-time conventions (no mocap needed: synthetic clips)."""
+import numpy as np
+import pytest
+
+from blender_addon.core import skeleton
+from blender_addon.core.control_signal import ground3, root_matrix, to_world, turn
+from blender_addon.core.features import FPS, decode_input, decode_output
+from trainer.clip import Clip, mirror_clip, root_trajectory
+from trainer.dataset import CONTACT_HEIGHT, clip_features, contact_labels
+
+
+def walking_in_a_circle(frames=300, radius=2.0, speed=1.0):
+    """The standing pose carried around a circle, with a swinging tail (a synthetic clip)."""
+    t = np.arange(frames) / FPS
+    angle = speed * t / radius
+    centre = np.stack([radius * (1 - np.cos(angle)), np.zeros(frames), radius * np.sin(angle)], -1)
+    yaw = angle  # facing the tangent: starts toward +Z, turning toward +X
+    c, s = np.cos(yaw), np.sin(yaw)
+    turn_m = np.zeros((frames, 3, 3))
+    turn_m[:, 0, 0], turn_m[:, 0, 2], turn_m[:, 1, 1], turn_m[:, 2, 0], turn_m[:, 2, 2] = c, s, 1, -s, c
+    pos, rot = skeleton.standing_pose()
+    local = np.repeat(skeleton.local_from_world(rot)[None], frames, 0)
+    local[:, 0] = turn_m @ rot[0]
+    wag = np.zeros((frames, 3))
+    wag[:, 1] = 0.4 * np.sin(2 * np.pi * t)
+    from blender_addon.core.rotations import euler_zxy_matrix
+    local[:, skeleton.BONE_INDEX["Tail"]] = local[:, skeleton.BONE_INDEX["Tail"]] @ euler_zxy_matrix(np.degrees(wag))
+    positions, rotations = skeleton.forward_kinematics(centre + [0, pos[0, 1], 0], local)
+    return Clip("circle", positions, rotations)
+
+
+def test_consecutive_samples_agree():
+    x, y, _ = clip_features(walking_in_a_circle())
+    traj, bones = decode_input(x)
+    out = decode_output(y)
+    assert np.abs(out.traj.pos[:, 0]).max() < 1e-12  # sample 0 of Y is the new root itself
+    assert np.allclose(traj.pos[1:, 6:], out.traj.pos[:-1]) and np.allclose(traj.dir[1:, 6:], out.traj.dir[:-1])
+    assert np.allclose(bones.pos[1:], out.bones.pos[:-1], atol=1e-6)
+    assert np.allclose(bones.vel[1:], out.bones.vel[:-1], atol=1e-4)
+
+
+def test_the_run_time_update_reproduces_the_clip_from_true_outputs():
+    """Decoding Y(t) with the engine's own root and pose updates lands on frame t + 1."""
+    clip = walking_in_a_circle()
+    root, facing = root_trajectory(clip)
+    _, y, _ = clip_features(clip)
+    out = decode_output(y.astype(np.float64))
+    t = np.arange(1, clip.frames - 1)
+    new_root = root[t] + to_world(out.root[:, [0, 2]] / FPS, facing[t])
+    new_facing = turn(facing[t], out.root[:, 1] / FPS)
+    assert np.abs(new_root - root[t + 1]).max() < 1e-5
+    assert np.abs(new_facing - facing[t + 1]).max() < 1e-5
+    world = out.bones.pos @ np.swapaxes(root_matrix(facing[t]), -1, -2) + ground3(root[t])[:, None]
+    assert np.abs(world - clip.positions[t + 1]).max() < 1e-5
+    # Walking forward: positive forward speed near 1 m/s, turning toward +X (positive yaw rate).
+    assert np.median(out.root[:, 2]) == pytest.approx(1.0, abs=0.05)
+    assert np.median(out.root[:, 1]) == pytest.approx(0.5, abs=0.05)
+
+
+def test_speed_is_the_path_length_over_the_next_second():
+    traj, _ = decode_input(clip_features(walking_in_a_circle(frames=400))[0])
+    assert np.median(traj.speed[:200, 6]) == pytest.approx(1.0, abs=0.02)
+
+
+def test_mirroring_twice_is_the_identity_and_mirrors_the_turn():
+    clip = walking_in_a_circle()
+    twice = mirror_clip(mirror_clip(clip))
+    assert np.allclose(twice.positions, clip.positions) and np.allclose(twice.rotations, clip.rotations)
+    once = decode_output(clip_features(mirror_clip(clip))[1])
+    assert np.median(once.root[:, 1]) == pytest.approx(-0.5, abs=0.05)  # it now turns the other way
+
+
+def test_contact_labels_need_a_low_and_slow_paw():
+    positions = np.zeros((3, 27, 3))
+    velocities = np.zeros((3, 27, 3))
+    sites = skeleton.CONTACT_INDICES
+    positions[1, sites[0], 1] = CONTACT_HEIGHT + 0.001  # too high
+    velocities[2, sites[1], 0] = 1.5                    # too fast
+    labels = contact_labels(positions, velocities)
+    assert labels.tolist() == [[1, 1, 1, 1], [0, 1, 1, 1], [1, 0, 1, 1]]

@@ -1,0 +1,80 @@
+"""A motion clip in the network frame, and its root on the ground."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from blender_addon.core.features import FPS, NUM_STYLES
+from blender_addon.core.rotations import normalize
+
+# In the MANN dog BVH the hips' local -X axis points from the tail toward the head
+# and local +Z to the dog's left.
+HIPS_FORWARD_AXIS = np.array([-1.0, 0.0, 0.0])
+HIPS_LEFT_AXIS = np.array([0.0, 0.0, 1.0])
+UP = np.array([0.0, 1.0, 0.0])
+
+
+@dataclass
+class Clip:
+    """World joint positions and rotations per frame (network frame: Y up, metres, 60 Hz)."""
+    name: str
+    positions: np.ndarray          # (F, 27, 3)
+    rotations: np.ndarray          # (F, 27, 3, 3) world rotation of each joint frame
+    styles: np.ndarray | None = None  # (F, 9) soft style labels, rows sum to 1
+    mirrored: bool = False
+    source: str = ""               # what produced it: "mocap", "ik:sneak", ...
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def frames(self) -> int:
+        return len(self.positions)
+
+    def with_styles(self, styles: np.ndarray) -> "Clip":
+        assert styles.shape == (self.frames, NUM_STYLES)
+        return Clip(self.name, self.positions, self.rotations, styles, self.mirrored, self.source, dict(self.meta))
+
+
+def smooth(values: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0 with edge reflection (no phase shift)."""
+    if sigma_frames <= 0:
+        return values
+    radius = min(int(np.ceil(3 * sigma_frames)), len(values) - 1)
+    if radius < 1:
+        return values
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
+    kernel /= kernel.sum()
+    padded = np.concatenate([values[radius:0:-1], values, values[-2:-radius - 2:-1]], axis=0)
+    out = np.zeros_like(values, dtype=np.float64)
+    for k, w in enumerate(kernel):
+        out += w * padded[k:k + len(values)]
+    return out
+
+
+def root_trajectory(clip: Clip, smoothing_frames: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """The root of every frame: the hips' ground projection (F, 2) as network (x, z),
+    and the facing (F, 2) on the ground.
+
+    The facing blends two estimates, each weighted by how level its axis is: the
+    hips' tail-to-head axis (vertical when the dog sits up or begs) and the
+    forward implied by the hips' left axis (vertical when it lies on its side)."""
+    hips = smooth(clip.positions[:, 0], smoothing_frames)
+    along_spine = clip.rotations[:, 0] @ HIPS_FORWARD_AXIS
+    from_side = np.cross(clip.rotations[:, 0] @ HIPS_LEFT_AXIS, UP)
+    forward = smooth(along_spine + from_side, smoothing_frames)
+    return hips[:, [0, 2]], normalize(forward[:, [0, 2]], fallback=(0.0, 1.0))
+
+
+def root_velocity(root: np.ndarray) -> np.ndarray:
+    """Backward difference (m/s); the first frame copies the second."""
+    v = np.diff(root, axis=0, prepend=root[:1]) * FPS
+    v[0] = v[1] if len(v) > 1 else 0.0
+    return v
+
+
+def mirror_clip(clip: Clip) -> Clip:
+    """The left/right mirror image of a whole clip (world x -> -x), doubling the data."""
+    from blender_addon.core.skeleton import mirror_pose
+    positions, rotations = mirror_pose(clip.positions, clip.rotations)
+    return Clip(clip.name + "~mirror", positions, rotations, clip.styles, not clip.mirrored, clip.source,
+                dict(clip.meta))
