@@ -1,0 +1,205 @@
+"""Clips to network samples: X (516) and Y (367) per frame, with the layout of
+`blender_addon.core.features` and the root-frame conventions of
+`blender_addon.core.control_signal`, so training and run time agree exactly.
+
+For frame t of a clip (60 Hz):
+- X(t): 12 trajectory samples at t - 1 s ... t + 5/6 s relative to the root of
+  t (positions, facings, velocities, speed = path length over the next
+  second, styles), and the pose of t relative to the root of t - 1;
+- Y(t): samples 0 ... +5/6 s of t + 1 relative to the root of t + 1, the pose of
+  t + 1 relative to the root of t, the root motion from t to t + 1 (per
+  second) and the paw contacts of t + 1.
+Beyond the clip's ends the trajectory is point-reflected in time.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from blender_addon.core.control_signal import ground3, root_matrix, to_local, yaw_between
+from blender_addon.core.errors import MannError
+from blender_addon.core.features import (BoneState, FPS, NUM_FUTURE_SAMPLES, NUM_SAMPLES, NUM_STYLES, Output,
+                                         ROOT_SAMPLE, SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, BUFFER_ROOT, Trajectory,
+                                         encode_input, encode_output, INPUT_DIM, OUTPUT_DIM)
+from blender_addon.core.skeleton import CONTACT_INDICES
+
+from .clip import Clip, mirror_clip, root_trajectory, root_velocity
+
+CONTACT_HEIGHT = 0.025  # m: a paw site below this ...
+CONTACT_SPEED = 1.0     # m/s: ... and slower than this touches the ground
+PAD = BUFFER_ROOT       # frames of reflected trajectory beyond each end
+
+
+class DatasetError(MannError):
+    """A dataset cannot be built or read."""
+
+
+@dataclass
+class Dataset:
+    X: np.ndarray            # (N, 516) float32
+    Y: np.ndarray            # (N, 367) float32
+    styles: np.ndarray       # (N, 9) float32, the root styles of each input frame
+    group: np.ndarray        # (N,) int32 into group_names: the BVH clip a row comes from
+    group_names: np.ndarray  # (C,) str
+    source: np.ndarray       # (N,) int8 into source_names
+    source_names: np.ndarray
+
+    def save(self, path: str | os.PathLike) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".partial")
+        with open(tmp, "wb") as f:
+            np.savez(f, **self.__dict__)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Dataset":
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                ds = cls(**{k: npz[k] for k in cls.__dataclass_fields__})
+        except FileNotFoundError:
+            raise DatasetError(f"Dataset file '{path}' does not exist; build it with 'python -m trainer prepare'.") from None
+        except Exception as exc:
+            raise DatasetError(f"'{path}' is not a dataset written by 'python -m trainer prepare' ({exc}).") from None
+        if ds.X.ndim != 2 or ds.X.shape[1] != INPUT_DIM or ds.Y.shape != (len(ds.X), OUTPUT_DIM):
+            raise DatasetError(f"Dataset '{path}' has inputs {ds.X.shape} and outputs {ds.Y.shape}, "
+                               f"but this trainer's layout is ({INPUT_DIM}) -> ({OUTPUT_DIM}).")
+        if len(ds.X) == 0:
+            raise DatasetError(f"Dataset '{path}' is empty.")
+        return ds
+
+
+def _reflect_pad(values: np.ndarray, point: bool) -> np.ndarray:
+    """Pad PAD frames at each end by reflection in time; `point` also mirrors values
+    through the boundary value (positions), otherwise repeats the reflected ones."""
+    f = len(values)
+    before = values[np.minimum(np.arange(PAD, 0, -1), f - 1)]
+    after = values[np.maximum(f - 1 - np.arange(1, PAD + 1), 0)]
+    if point:
+        before = 2 * values[0] - before
+        after = 2 * values[-1] - after
+    return np.concatenate([before, values, after])
+
+
+def _speed(root: np.ndarray) -> np.ndarray:
+    """Ground path length over the next second (the authored timeline's definition);
+    near the end, the average speed of what is left, scaled to one second."""
+    travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(root, axis=0), axis=-1))])
+    f = len(root)
+    ahead = np.minimum(np.arange(f) + FPS, f - 1)
+    span = np.maximum(ahead - np.arange(f), 1)
+    return (travelled[ahead] - travelled) * FPS / span
+
+
+def contact_labels(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """(F, 4) 1 where a paw site is under 2.5 cm above the floor and slower than 1 m/s."""
+    sites = CONTACT_INDICES
+    low = positions[:, sites, 1] < CONTACT_HEIGHT
+    slow = np.linalg.norm(velocities[:, sites], axis=-1) < CONTACT_SPEED
+    return (low & slow).astype(np.float32)
+
+
+def clip_features(clip: Clip) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X (T, 516), Y (T, 367) and root styles (T, 9) for frames 1 .. F-2 of a clip."""
+    if clip.frames < 3:
+        return np.zeros((0, INPUT_DIM), np.float32), np.zeros((0, OUTPUT_DIM), np.float32), np.zeros((0, NUM_STYLES))
+    styles = clip.styles if clip.styles is not None else np.eye(NUM_STYLES)[np.ones(clip.frames, int)]
+    root, facing = root_trajectory(clip)
+    root_vel = root_velocity(root)
+    speed = _speed(root)
+    velocities = np.diff(clip.positions, axis=0, prepend=clip.positions[:1]) * FPS
+    velocities[0] = velocities[1]
+
+    pad = {"pos": _reflect_pad(root, True), "dir": _reflect_pad(facing, False),
+           "vel": _reflect_pad(root_vel, False), "speed": _reflect_pad(speed, False),
+           "styles": _reflect_pad(styles, False)}
+
+    def samples(frames: np.ndarray, count: int, first: int) -> Trajectory:
+        """`count` trajectory samples from sample `first` on, relative to the root of `frames`."""
+        idx = frames[:, None] + PAD + SAMPLE_BUFFER_INDICES[first:first + count] - BUFFER_ROOT
+        here = facing[frames][:, None]
+        return Trajectory(pos=to_local(pad["pos"][idx] - root[frames][:, None], here),
+                          dir=to_local(pad["dir"][idx], here), vel=to_local(pad["vel"][idx], here),
+                          speed=pad["speed"][idx], styles=pad["styles"][idx])
+
+    def bones(frames: np.ndarray, root_frames: np.ndarray) -> BoneState:
+        """The pose of `frames` relative to the root of `root_frames`."""
+        r = root_matrix(facing[root_frames])[:, None]  # (T, 1, 3, 3); v @ r == r^T v
+        origin = ground3(root[root_frames])[:, None]
+        rot = clip.rotations[frames]
+        return BoneState(pos=((clip.positions[frames] - origin)[..., None, :] @ r)[..., 0, :],
+                         fwd=(rot[..., :, 2][..., None, :] @ r)[..., 0, :],
+                         up=(rot[..., :, 1][..., None, :] @ r)[..., 0, :],
+                         vel=(velocities[frames][..., None, :] @ r)[..., 0, :])
+
+    t = np.arange(1, clip.frames - 1)
+    x = encode_input(samples(t, NUM_SAMPLES, 0), bones(t, t - 1))
+
+    future = samples(t + 1, NUM_FUTURE_SAMPLES, ROOT_SAMPLE)
+    step = to_local(root[t + 1] - root[t], facing[t]) * FPS
+    turn = yaw_between(facing[t], facing[t + 1]) * FPS
+    out = Output(traj=Trajectory(pos=future.pos, dir=future.dir, vel=future.vel), bones=bones(t + 1, t),
+                 root=np.stack([step[:, 0], turn, step[:, 1]], -1),
+                 contacts=contact_labels(clip.positions, velocities)[t + 1])
+    return x, encode_output(out), styles[t].astype(np.float32)
+
+
+def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """Every variant of one BVH clip: itself, IK styles, and the mirror images of both."""
+    path, labels_dir, mirror, ik_styles, seed = args
+    from . import bvh, labels
+    clip = bvh.read_bvh(path)
+    # Heights above the ground under the dog: a few clips stand it on a table or a step,
+    # and the network only ever sees flat ground.
+    clip.positions = clip.positions.copy()
+    clip.positions[..., 1] -= labels.style_features(clip).ground[:, None]
+    clip = clip.with_styles(labels.load_or_create_labels(clip, labels_dir) if labels_dir else labels.auto_label(clip))
+    clip.source = "mocap"
+    variants = [clip]
+    if ik_styles:
+        from .ik_styles import synthesize_styles
+        variants += synthesize_styles(clip, clip.styles, np.random.default_rng([seed, len(clip.name)]))
+    if mirror:
+        variants += [mirror_clip(v) for v in variants]
+    return [(("mirror:" if v.mirrored else "") + (v.source or "mocap"), *clip_features(v)) for v in variants]
+
+
+def build_dataset(bvh_paths, labels_dir=None, mirror: bool = True, ik_styles: bool = True, seed: int = 0,
+                  workers: int | None = None, progress: bool = True) -> Dataset:
+    """Prepare X/Y for every clip (in parallel processes); rows keep their clip as `group`."""
+    bvh_paths = [Path(p) for p in bvh_paths]
+    if not bvh_paths:
+        raise DatasetError("There are no BVH clips to build a dataset from.")
+    jobs = [(p, labels_dir, mirror, ik_styles, seed) for p in bvh_paths]
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            results = _progress(pool.map(_clip_rows, jobs), len(jobs), progress)
+            results = list(results)
+    else:
+        results = list(_progress(map(_clip_rows, jobs), len(jobs), progress))
+
+    source_names = sorted({src for rows in results for src, *_ in rows})
+    parts = {"X": [], "Y": [], "styles": [], "group": [], "source": []}
+    for g, rows in enumerate(results):
+        for src, x, y, s in rows:
+            parts["X"].append(x)
+            parts["Y"].append(y)
+            parts["styles"].append(s.astype(np.float32))
+            parts["group"].append(np.full(len(x), g, np.int32))
+            parts["source"].append(np.full(len(x), source_names.index(src), np.int8))
+    data = {k: np.concatenate(v) for k, v in parts.items()}
+    if len(data["X"]) == 0:
+        raise DatasetError("The clips are too short to give any training samples.")
+    return Dataset(group_names=np.array([p.stem for p in bvh_paths]), source_names=np.array(source_names), **data)
+
+
+def _progress(iterable, total: int, enabled: bool):
+    if not enabled:
+        return iterable
+    from tqdm import tqdm
+    return tqdm(iterable, total=total, desc="clips", unit="clip")
