@@ -1,0 +1,113 @@
+"""The sidebar: View3D > Sidebar > MANN."""
+from __future__ import annotations
+
+import bpy
+
+from . import bake
+from .core.features import STYLE_NAMES
+from .operators import active_wolf
+
+
+class MANN_UL_points(bpy.types.UIList):
+    """The wolf's control points in path order."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        points = bake.control_points(data)
+        if index >= len(points):
+            return
+        point = points[index]
+        row = layout.row(align=True)
+        row.label(text=f"{index + 1}. {point.name}", icon="EMPTY_DATA")
+        styles = point.mann_point.styles
+        main = max(range(len(STYLE_NAMES)), key=lambda i: styles[i]) if any(styles) else STYLE_NAMES.index("move")
+        hold = f", {point.mann_point.motion_time:g} s" if point.mann_point.motion_time > 0 else ""
+        row.label(text=STYLE_NAMES[main] + hold)
+
+
+class _Panel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "MANN"
+
+
+class MANN_PT_wolf(_Panel, bpy.types.Panel):
+    bl_label = "MANN Wolf"
+
+    def draw(self, context):
+        layout = self.layout
+        wolf = active_wolf(context)
+        if wolf is None:
+            layout.operator("mann.add_wolf", icon="OUTLINER_OB_ARMATURE", text="Add Wolf")
+            layout.label(text="Select a wolf to edit its path.")
+            return
+        settings = wolf.mann
+        layout.label(text=wolf.name, icon="OUTLINER_OB_ARMATURE")
+        col = layout.column(align=True)
+        col.prop(settings, "cyclic")
+        col.prop(settings, "time_interval")
+        col.prop(settings, "frame_start")
+        col = layout.column(align=True)
+        col.prop(settings, "control")
+        col.prop(settings, "correction")
+        layout.prop(settings, "post_process")
+        layout.prop(settings, "ground")
+        row = layout.row(align=True)
+        row.scale_y = 1.4
+        row.operator("mann.bake", icon="RENDER_ANIMATION")
+        row.operator("mann.clear_bake", icon="TRASH", text="")
+        if settings.baked_action:
+            layout.label(text=f"Baked: {settings.baked_action.name}", icon="ACTION")
+
+
+class MANN_PT_points(_Panel, bpy.types.Panel):
+    bl_label = "Control Points"
+    bl_parent_id = "MANN_PT_wolf"
+
+    @classmethod
+    def poll(cls, context):
+        wolf = active_wolf(context)
+        return wolf is not None and wolf.mann.path is not None
+
+    def draw(self, context):
+        layout = self.layout
+        wolf = active_wolf(context)
+        settings = wolf.mann
+        row = layout.row()
+        # The list shows the path collection's objects; the active index lives on the wolf.
+        row.template_list("MANN_UL_points", "", settings.path, "objects", settings, "active_point", rows=5)
+        col = row.column(align=True)
+        col.operator("mann.add_control_point", icon="ADD", text="")
+        col.operator("mann.point_action", icon="REMOVE", text="").action = "REMOVE"
+        col.separator()
+        col.operator("mann.point_action", icon="TRIA_UP", text="").action = "UP"
+        col.operator("mann.point_action", icon="TRIA_DOWN", text="").action = "DOWN"
+        col.separator()
+        col.operator("mann.point_action", icon="RESTRICT_SELECT_OFF", text="").action = "SELECT"
+        row = layout.row(align=True)
+        row.operator("mann.snap_to_ground", icon="SNAP_FACE")
+        row = layout.row(align=True)
+        row.operator("mann.import_path", icon="IMPORT")
+        row.operator("mann.export_path", icon="EXPORT")
+
+        points = bake.control_points(wolf)
+        if 0 <= settings.active_point < len(points):
+            point = points[settings.active_point]
+            box = layout.box()
+            box.label(text=point.name, icon="EMPTY_DATA")
+            box.prop(point.mann_point, "motion_time")
+            col = box.column(align=True)
+            for i, name in enumerate(STYLE_NAMES):
+                col.prop(point.mann_point, "styles", index=i, text=name.capitalize(), slider=True)
+
+
+CLASSES = (MANN_UL_points, MANN_PT_wolf, MANN_PT_points)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,154 @@
+"""The wolf rig: a 27-bone armature built from `core.skeleton`, with a small body mesh."""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from mathutils import Vector
+
+from .core import axes, skeleton
+
+WOLF_NAME = "Wolf"
+BODY_RADIUS = {"Hips": 0.085, "Spine": 0.09, "Spine1": 0.095, "Neck": 0.055, "Head": 0.06, "Tail": 0.025,
+               "Tail1": 0.018}
+LEG_RADIUS = 0.028
+SITE_LENGTH = 0.04
+
+
+def rest_pose() -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions (27, 3) and rotations (27, 3, 3) of the standing pose in Blender
+    coordinates, facing -Y, relative to the armature object."""
+    pos, rot = skeleton.standing_pose()
+    return axes.to_blender(pos), axes.rotations_to_blender(rot)
+
+
+def _side(name: str) -> str:
+    return "left" if name.startswith("Left") else "right" if name.startswith("Right") else "centre"
+
+
+def _bone_tails(heads: np.ndarray) -> np.ndarray:
+    tails = np.empty_like(heads)
+    for j, name in enumerate(skeleton.BONE_NAMES):
+        child = skeleton.PRIMARY_CHILD[j]
+        if child is not None:
+            tails[j] = heads[child]
+        elif name == "Hips":  # points back toward the tail base
+            tails[j] = heads[skeleton.BONE_INDEX["Tail"]] + [0.0, 0.0, 0.02]
+        elif name == "Spine1":
+            tails[j] = heads[skeleton.BONE_INDEX["Neck"]]
+        else:  # an end site: a short stub continuing its parent
+            parent = skeleton.PARENTS[j]
+            direction = heads[j] - heads[parent]
+            tails[j] = heads[j] + SITE_LENGTH * direction / max(np.linalg.norm(direction), 1e-6)
+    return tails
+
+
+def build_armature(name: str = WOLF_NAME) -> bpy.types.Object:
+    """A new armature object (not linked to any collection) in the standing rest pose."""
+    heads, _ = rest_pose()
+    tails = _bone_tails(heads)
+    arm = bpy.data.armatures.new(name)
+    arm.display_type = "OCTAHEDRAL"
+    obj = bpy.data.objects.new(name, arm)
+    # Edit bones need the object in a scene in edit mode; build through a temporary scene link.
+    scene = bpy.context.scene
+    scene.collection.objects.link(obj)
+    view_layer = bpy.context.view_layer
+    previous = view_layer.objects.active
+    view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        bones = []
+        for j, bone_name in enumerate(skeleton.BONE_NAMES):
+            eb = arm.edit_bones.new(bone_name)
+            eb.head, eb.tail = Vector(heads[j]), Vector(tails[j])
+            direction = tails[j] - heads[j]
+            vertical = abs(direction[2]) > 0.7 * np.linalg.norm(direction)
+            eb.align_roll(Vector((0.0, -1.0, 0.0)) if vertical else Vector((0.0, 0.0, 1.0)))
+            eb.use_connect = False
+            eb.use_deform = not bone_name.endswith("Site")
+            eb.color.palette = {"left": "THEME04", "right": "THEME01", "centre": "THEME09"}[_side(bone_name)]
+            bones.append(eb)
+        for j, p in enumerate(skeleton.PARENTS):
+            if p >= 0:
+                bones[j].parent = bones[p]
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+        view_layer.objects.active = previous
+        scene.collection.objects.unlink(obj)
+    for bone in obj.pose.bones if obj.pose else ():
+        bone.rotation_mode = "QUATERNION"
+    return obj
+
+
+def build_body(armature: bpy.types.Object) -> bpy.types.Object:
+    """A low-poly body: a six-sided spindle around each bone, rigidly bound to it."""
+    heads, _ = rest_pose()
+    tails = _bone_tails(heads)
+    verts, faces, groups = [], [], []
+    for j, name in enumerate(skeleton.BONE_NAMES):
+        if name.endswith("Site") or name == "Spine":
+            continue
+        radius = BODY_RADIUS.get(name, LEG_RADIUS)
+        head, tail = Vector(heads[j]), Vector(tails[j])
+        if name == "Head":  # the head spindle reaches the nose (HeadSite)
+            tail = Vector(heads[skeleton.BONE_INDEX["HeadSite"]])
+        axis = tail - head
+        if axis.length < 1e-4:
+            continue
+        frame = axis.to_track_quat("Z", "Y").to_matrix()
+        base = len(verts)
+        verts.append(head - axis * 0.08)
+        for k in range(6):
+            a = 2 * np.pi * k / 6
+            ring = frame @ Vector((np.cos(a) * radius, np.sin(a) * radius, 0.0))
+            verts.append(head + axis * 0.3 + ring)
+        verts.append(tail + axis * 0.08)
+        for k in range(6):
+            a, b = base + 1 + k, base + 1 + (k + 1) % 6
+            faces += [(base, b, a), (a, b, base + 7)]
+        groups.append((name, range(base, base + 8)))
+    mesh = bpy.data.meshes.new(WOLF_NAME + "Body")
+    mesh.from_pydata([tuple(v) for v in verts], [], faces)
+    mesh.update()
+    body = bpy.data.objects.new(WOLF_NAME + "Body", mesh)
+    for name, indices in groups:
+        body.vertex_groups.new(name=name).add(list(indices), 1.0, "REPLACE")
+    body.parent = armature
+    body.modifiers.new("Armature", "ARMATURE").object = armature
+    body.hide_select = True
+    return body
+
+
+def add_wolf(context, location) -> bpy.types.Object:
+    """Create a wolf at `location`: its collection, armature, body and empty path collection."""
+    wolf_collection = bpy.data.collections.new(WOLF_NAME)
+    context.scene.collection.children.link(wolf_collection)
+    armature = build_armature()
+    armature.location = location
+    wolf_collection.objects.link(armature)
+    wolf_collection.objects.link(build_body(armature))
+    path = bpy.data.collections.new(armature.name + " Path")
+    wolf_collection.children.link(path)
+    armature.mann.path = path
+    for obj in context.view_layer.objects:
+        obj.select_set(False)
+    armature.select_set(True)
+    context.view_layer.objects.active = armature
+    context.view_layer.update()  # evaluates the armature once (BLENDER_NOTES.md: avoids a crash on re-bake)
+    return armature
+
+
+def missing_bones(armature: bpy.types.Object) -> list[str]:
+    """Bones of the MANN skeleton that this armature lacks."""
+    data = armature.data if armature and armature.type == "ARMATURE" else None
+    return [n for n in skeleton.BONE_NAMES if data is None or n not in data.bones]
+
+
+def bone_rest_matrices(armature: bpy.types.Object) -> np.ndarray:
+    """Each bone's rest matrix (27, 4, 4) in armature space, in skeleton order."""
+    return np.array([np.array(armature.data.bones[n].matrix_local) for n in skeleton.BONE_NAMES])
+
+
+def is_wolf(obj) -> bool:
+    return obj is not None and obj.type == "ARMATURE" and obj.mann.path is not None
+
