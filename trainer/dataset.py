@@ -56,21 +56,51 @@ class Dataset:
             np.savez(f, **self.__dict__)
         os.replace(tmp, path)
 
+    @property
+    def rows(self) -> int:
+        return len(self.X)
+
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Dataset":
+        """Read and check a dataset file; every problem is a one-sentence DatasetError."""
+        shown = os.fspath(path)
+        if not os.path.isfile(shown):
+            raise DatasetError(f"Dataset file '{shown}' does not exist; build it with 'python -m trainer prepare'.")
         try:
-            with np.load(path, allow_pickle=False) as npz:
-                ds = cls(**{k: npz[k] for k in cls.__dataclass_fields__})
-        except FileNotFoundError:
-            raise DatasetError(f"Dataset file '{path}' does not exist; build it with 'python -m trainer prepare'.") from None
-        except Exception as exc:
-            raise DatasetError(f"'{path}' is not a dataset written by 'python -m trainer prepare' ({exc}).") from None
-        if ds.X.ndim != 2 or ds.X.shape[1] != INPUT_DIM or ds.Y.shape != (len(ds.X), OUTPUT_DIM):
-            raise DatasetError(f"Dataset '{path}' has inputs {ds.X.shape} and outputs {ds.Y.shape}, "
-                               f"but this trainer's layout is ({INPUT_DIM}) -> ({OUTPUT_DIM}).")
-        if len(ds.X) == 0:
-            raise DatasetError(f"Dataset '{path}' is empty.")
-        return ds
+            with np.load(shown, allow_pickle=False) as npz:
+                missing = [k for k in ("X", "Y", "styles", "group", "group_names") if k not in npz.files]
+                if missing:
+                    raise DatasetError(f"Dataset file '{shown}' lacks the arrays {', '.join(missing)}, "
+                                       "so it was not written by 'python -m trainer prepare'.")
+                n = len(npz["X"])
+                data = cls(X=np.asarray(npz["X"], np.float32), Y=np.asarray(npz["Y"], np.float32),
+                           styles=np.asarray(npz["styles"], np.float32), group=np.asarray(npz["group"]),
+                           group_names=np.asarray(npz["group_names"]).astype(str),
+                           source=np.asarray(npz["source"]) if "source" in npz.files else np.zeros(n, np.int8),
+                           source_names=(np.asarray(npz["source_names"]).astype(str) if "source_names" in npz.files
+                                         else np.array(["mocap"])))
+        except DatasetError:
+            raise
+        except Exception as exc:  # not a zip, a truncated file, an object array, ...
+            raise DatasetError(f"Dataset file '{shown}' could not be read ({exc}).") from None
+
+        n = len(data.X)
+        for name, array, width in (("X", data.X, INPUT_DIM), ("Y", data.Y, OUTPUT_DIM), ("styles", data.styles, NUM_STYLES)):
+            if array.ndim != 2 or array.shape[1] != width:
+                raise DatasetError(f"Dataset '{shown}' has {name} of shape {array.shape}, but the layout needs "
+                                   f"(N, {width}).")
+            if len(array) != n:
+                raise DatasetError(f"Dataset '{shown}' has {n} input rows but {len(array)} rows of {name}.")
+        if n == 0:
+            raise DatasetError(f"Dataset '{shown}' has no rows.")
+        if data.group.shape != (n,) or not np.issubdtype(data.group.dtype, np.integer):
+            raise DatasetError(f"Dataset '{shown}' needs one integer clip index per row in 'group'.")
+        if data.group.min() < 0 or data.group.max() >= len(data.group_names):
+            raise DatasetError(f"Dataset '{shown}' has clip indices outside its {len(data.group_names)} clip names.")
+        for name in ("X", "Y"):
+            if not np.isfinite(getattr(data, name)).all():
+                raise DatasetError(f"Dataset '{shown}' has NaN or infinite values in {name}.")
+        return data
 
 
 def _reflect_pad(values: np.ndarray, point: bool) -> np.ndarray:

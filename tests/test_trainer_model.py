@@ -1,0 +1,380 @@
+"""The PyTorch trainer: model parity with the engines, training, resume, export, evaluation."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
+from blender_addon.core.errors import MannError  # noqa: E402
+from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,  # noqa: E402
+                                         STYLE_NAMES, TRAJ_IN_WIDTH)
+from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
+                                           write_mann_onnx)
+from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
+from trainer import export as export_module  # noqa: E402
+from trainer.dataset import Dataset, DatasetError  # noqa: E402
+from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError,  # noqa: E402
+                            TrainConfig, load_config)
+from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
+from trainer.export import export  # noqa: E402
+from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
+from trainer.train import load_checkpoint, model_from_checkpoint, normalisation, train  # noqa: E402
+
+GROUPS = 6
+
+
+def write_dataset(path, rows=600, groups=GROUPS, seed=0, **replace):
+    """A learnable synthetic dataset in the `prepare` format (Y a smooth function of X)."""
+    rng = np.random.default_rng(seed)
+    X = (rng.normal(0, 1, (rows, INPUT_DIM)) * rng.uniform(0.1, 3, INPUT_DIM) + 2).astype(np.float32)
+    A = rng.normal(0, 1 / np.sqrt(INPUT_DIM), (INPUT_DIM, OUTPUT_DIM))
+    Y = (np.tanh((X - 2) @ A) * 3 + 1).astype(np.float32)
+    arrays = dict(X=X, Y=Y, styles=np.eye(NUM_STYLES, dtype=np.float32)[rng.integers(0, NUM_STYLES, rows)],
+                  group=(np.arange(rows) * groups // max(rows, 1)).astype(np.int32),
+                  group_names=np.array([f"clip{g}" for g in range(groups)]),
+                  source=np.zeros(rows, np.int8), source_names=np.array(["mocap"]))
+    arrays.update(replace)
+    np.savez(path, **arrays)
+    return path
+
+
+def tiny_config(**changes) -> TrainConfig:
+    settings = dict(experts=2, hidden=32, epochs=3, batch_size=32, learning_rate=1e-3,
+                    validation_fraction=0.34, progress=False, seed=7)
+    return TrainConfig.from_dict({**settings, **changes})
+
+
+def one_sentence(exc: BaseException) -> bool:
+    text = str(exc)
+    return isinstance(exc, MannError) and "\n" not in text and text.endswith(".") and "Traceback" not in text
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("data") / "synthetic.npz")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, dataset):
+    """A tiny model trained for 3 epochs: (out dir, summary)."""
+    out = tmp_path_factory.mktemp("run")
+    return out, train(tiny_config(), dataset, out, resume=False)
+
+
+def expressive_weights(seed=3, experts=3, hidden=48) -> MannWeights:
+    """Random weights scaled up so outputs and expert blends vary strongly between samples."""
+    rng = np.random.default_rng(seed)
+    stats = {"x_mean": rng.normal(0, 1, INPUT_DIM), "x_std": rng.uniform(0.5, 2, INPUT_DIM),
+             "y_mean": rng.normal(0, 1, OUTPUT_DIM), "y_std": rng.uniform(0.5, 2, OUTPUT_DIM)}
+    w = random_mann_weights(seed, experts, hidden, **stats)
+    for l in range(3):
+        setattr(w, f"expert{l}_w", getattr(w, f"expert{l}_w") * np.float32(6))
+        setattr(w, f"expert{l}_b", rng.normal(0, 0.3, getattr(w, f"expert{l}_b").shape).astype(np.float32))
+        setattr(w, f"gate{l}_w", getattr(w, f"gate{l}_w") * np.float32(3))
+    return w
+
+
+# --------------------------------------------------------------------------- model
+
+def test_torch_forward_equals_the_engines_on_the_same_weights(tmp_path):
+    weights = expressive_weights()
+    path = tmp_path / "m.onnx"
+    write_mann_onnx(path, weights, standard_metadata(3, 48, "test", "test", stand_in=True))
+    model = from_mann_weights(weights).eval()
+    x = (weights.x_mean + weights.x_std * np.random.default_rng(0).normal(0, 1, (64, INPUT_DIM))).astype(np.float32)
+    with torch.no_grad():
+        y_torch = model.forward_raw(torch.from_numpy(x)).numpy()
+        blend = model.blend_weights(model.normalise(torch.from_numpy(x))).numpy()
+    assert blend.max() > 0.6 and y_torch.std(axis=0).mean() > 0.1  # not a trivial, constant model
+    np.testing.assert_allclose(y_torch, NumpyEngine(path).run(x), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(y_torch, load_engine(path, backend="onnxruntime").run(x), atol=1e-5, rtol=0)
+
+
+def test_mann_weights_round_trip_and_blending_is_per_sample_weight_blending():
+    weights = expressive_weights(seed=5, experts=2, hidden=16)
+    back = to_mann_weights(from_mann_weights(weights))
+    for name, value in weights.arrays().items():
+        np.testing.assert_array_equal(getattr(back, name), value, err_msg=name)
+    # The one-GEMM form equals MANN's definition: W = sum_e w_e A_e, b = sum_e w_e B_e per sample.
+    model = from_mann_weights(weights).eval()
+    xn = torch.randn(5, INPUT_DIM)
+    with torch.no_grad():
+        blend = model.blend_weights(xn)
+        h = xn
+        for l in range(3):
+            alphas = torch.from_numpy(weights.expert_matrices(l).copy())              # (E, in, out)
+            W = torch.einsum("ne,eio->nio", blend, alphas)
+            b = blend @ model.get_parameter(f"expert{l}_b")
+            h = torch.einsum("ni,nio->no", h, W) + b
+            h = torch.nn.functional.elu(h) if l < 2 else h
+        torch.testing.assert_close(model(xn), h, atol=1e-5, rtol=1e-5)
+
+
+def test_init_follows_mann_and_dropout_only_trains():
+    model = MANN(experts=4, hidden=64, seed=1)
+    shapes = MannWeights.expected_shapes(to_mann_weights(model))
+    assert {k: tuple(v.shape) for k, v in model.state_dict().items()} == shapes
+    for l, (n_in, n_out) in enumerate([(INPUT_DIM, 64), (64, 64), (64, OUTPUT_DIM)]):
+        w = model.get_parameter(f"expert{l}_w")
+        assert w.abs().max() <= math.sqrt(6 / (n_in * n_out)) and w.abs().max() > 0.9 * math.sqrt(6 / (n_in * n_out))
+        assert not model.get_parameter(f"expert{l}_b").any() and not model.get_parameter(f"gate{l}_b").any()
+    assert model.gate0_w.abs().max() <= math.sqrt(6 / (22 + 32))
+    torch.testing.assert_close(MANN(4, 64, seed=1).expert1_w, model.expert1_w)  # seeded
+    x = torch.randn(8, INPUT_DIM)
+    model.eval()
+    torch.testing.assert_close(model(x), model(x))
+    model.train()
+    assert not torch.equal(model(x), model(x))
+
+
+# --------------------------------------------------------------------------- training
+
+def test_training_lowers_the_loss_and_writes_its_reports(trained):
+    out, summary = trained
+    assert {p.name for p in out.iterdir()} >= {"last.pt", "best.pt", "metrics.csv", "loss.png"}
+    assert not [p for p in out.iterdir() if p.name.endswith(".partial")]
+    lines = (out / "metrics.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[:3] == ["epoch", "train_loss", "val_loss"] and "val_loss_hydrate" in header
+    assert len(lines) == 1 + 3
+    ckpt = load_checkpoint(out / "last.pt")
+    losses = [m["train_loss"] for m in ckpt["metrics"]]
+    val = [m["val_loss"] for m in ckpt["metrics"]]
+    assert losses[-1] < losses[0] and val[-1] < val[0]
+    assert summary["best_epoch"] == 3 and ckpt["epoch"] == 3
+    assert all(math.isfinite(ckpt["metrics"][-1][f"val_loss_{s}"]) for s in STYLE_NAMES)  # all styles drawn
+    assert (out / "loss.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_split_is_by_clip_and_statistics_come_from_training_rows(trained, dataset):
+    out, summary = trained
+    ckpt = load_checkpoint(out / "last.pt")
+    val_groups = ckpt["split"]["validation_groups"]
+    assert len(val_groups) == 2 and summary["validation_rows"] == 200 and summary["train_rows"] == 400
+    data = Dataset.load(dataset)
+    train_rows = ~np.isin(data.group_names[data.group], val_groups)
+    expected = normalisation(data.X[train_rows], data.Y[train_rows])
+    model = model_from_checkpoint(ckpt)
+    for name, value in expected.items():
+        np.testing.assert_allclose(getattr(model, name).numpy(), value, rtol=1e-6)
+    assert not np.allclose(model.x_mean.numpy(), data.X.mean(axis=0), rtol=1e-4)
+
+
+def test_resume_continues_exactly(tmp_path, dataset):
+    straight = train(tiny_config(), dataset, tmp_path / "straight", resume=False)
+    train(tiny_config(epochs=2), dataset, tmp_path / "resumed", resume=False)
+    resumed = train(tiny_config(epochs=3), dataset, tmp_path / "resumed", resume=True)
+    a, b = (load_checkpoint(tmp_path / d / "last.pt") for d in ("straight", "resumed"))
+    for key in ("train_loss", "val_loss"):
+        np.testing.assert_allclose([m[key] for m in b["metrics"]], [m[key] for m in a["metrics"]], atol=1e-6, rtol=0)
+    for name, value in a["model"].items():
+        torch.testing.assert_close(b["model"][name], value, atol=1e-6, rtol=0)
+    assert resumed["train_loss"] == pytest.approx(straight["train_loss"], abs=1e-6)
+    # A resumed run may not silently change what it trains.
+    with pytest.raises(ConfigError, match="hidden"):
+        train(tiny_config(epochs=4, hidden=16), dataset, tmp_path / "resumed")
+
+
+def test_ddp_path_runs_in_a_single_process_world(tmp_path, dataset, monkeypatch):
+    """WORLD_SIZE=1 from torchrun: the distributed code path must not be taken or break anything."""
+    monkeypatch.setenv("WORLD_SIZE", "1")
+    monkeypatch.setenv("RANK", "0")
+    monkeypatch.setenv("LOCAL_RANK", "0")
+    assert train(tiny_config(epochs=1), dataset, tmp_path / "single")["epochs"] == 1
+
+
+def _ddp_worker(rank, world, port, dataset, out):
+    os.environ.update(WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    train(tiny_config(epochs=2, dropout=0.0, device="cpu"), dataset, out, resume=False)
+
+
+@pytest.mark.slow
+def test_ddp_with_two_gloo_processes_matches_one_process(tmp_path, dataset):
+    import torch.multiprocessing as mp
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(2, port, str(dataset), str(tmp_path / "ddp")), nprocs=2, join=True)
+    # Without dropout, two halves of each batch with averaged gradients are one full batch.
+    train(tiny_config(epochs=2, dropout=0.0), dataset, tmp_path / "one", resume=False)
+    a, b = (load_checkpoint(tmp_path / d / "last.pt") for d in ("one", "ddp"))
+    np.testing.assert_allclose([m["val_loss"] for m in b["metrics"]], [m["val_loss"] for m in a["metrics"]],
+                               atol=1e-5)
+    np.testing.assert_allclose([m["train_loss"] for m in b["metrics"]], [m["train_loss"] for m in a["metrics"]],
+                               atol=1e-5)
+
+
+def test_bad_datasets_fail_with_one_sentence(tmp_path):
+    cases = {"missing": tmp_path / "nope.npz",
+             "empty": write_dataset(tmp_path / "empty.npz", rows=0),
+             "narrow": write_dataset(tmp_path / "narrow.npz", rows=10, X=np.zeros((10, 500), np.float32)),
+             "nan": write_dataset(tmp_path / "nan.npz", rows=10, Y=np.full((10, OUTPUT_DIM), np.nan, np.float32)),
+             "junk": tmp_path / "junk.npz"}
+    cases["junk"].write_bytes(b"not a zip file")
+    for name, path in cases.items():
+        with pytest.raises(DatasetError) as info:
+            train(tiny_config(), path, tmp_path / name)
+        assert one_sentence(info.value), (name, str(info.value))
+        assert not (tmp_path / name).exists()
+
+
+def test_bad_splits_fail_with_one_sentence(tmp_path, dataset):
+    names = [f"clip{g}" for g in range(GROUPS)]
+    for config in (tiny_config(validation_groups=names), tiny_config(validation_groups=["walk_42"]),
+                   tiny_config(batch_size=4096)):
+        with pytest.raises(DatasetError) as info:
+            train(config, dataset, tmp_path / "split")
+        assert one_sentence(info.value), str(info.value)
+    summary = train(tiny_config(epochs=1, validation_groups=["clip0"]), dataset, tmp_path / "named")
+    assert summary["validation_groups"] == ["clip0"] and summary["validation_rows"] == 100
+
+
+# --------------------------------------------------------------------------- config
+
+def test_config_layers_defaults_preset_file_and_overrides(tmp_path):
+    default = TrainConfig()
+    assert (default.experts, default.hidden, default.batch_size, default.epochs, default.learning_rate,
+            default.weight_decay, default.dropout) == (8, 512, 32, 150, 1e-4, 2.5e-3, 0.3)
+    (tmp_path / "c.toml").write_text('preset = "fast"\nepochs = 20\nvalidation_groups = ["a", "b"]\n')
+    (tmp_path / "c.json").write_text(json.dumps({"hidden": 256, "dropout_inputs": False}))
+    config = load_config(tmp_path / "c.toml", ["--epochs", "30", "--device=cpu", "--weight-decay", "0"])
+    assert config.batch_size == PRESETS["fast"]["batch_size"] and config.epochs == 30 and config.device == "cpu"
+    assert config.validation_groups == ["a", "b"] and config.weight_decay == 0.0
+    config = load_config(tmp_path / "c.json", {"validation_groups": "x, y"})
+    assert config.hidden == 256 and not config.dropout_inputs and config.validation_groups == ["x", "y"]
+    for bad in (["--epoch", "3"], ["--epochs", "three"], ["--dropout", "1.5"], ["--gating_hidden", "64"],
+                ["--epochs"], ["epochs", "3"], ["--preset", "slow"]):
+        with pytest.raises(ConfigError) as info:
+            load_config(overrides=bad)
+        assert one_sentence(info.value), (bad, str(info.value))
+    with pytest.raises(ConfigError):
+        load_config(tmp_path / "missing.toml")
+
+
+# --------------------------------------------------------------------------- export
+
+def test_export_matches_torch_and_records_the_run(trained, dataset, tmp_path):
+    out, summary = trained
+    path = tmp_path / "wolf.onnx"
+    result = export(out / "best.pt", path, trained_on="synthetic rows", license="CC0", dataset=dataset)
+    assert result["max_abs_diff"] < 1e-4 and result["samples"] == 600
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["wolf.onnx"]
+    engine = load_engine(path)
+    meta = engine.metadata
+    assert meta["mann.stand_in"] == "false" and meta["mann.trained_on"] == "synthetic rows"
+    assert meta["mann.license"] == "CC0" and meta["mann.epochs"] == "3" and meta["mann.train_samples"] == "400"
+    assert float(meta["mann.validation_loss"]) == pytest.approx(summary["best_loss"], rel=1e-5)
+    model = model_from_checkpoint(load_checkpoint(out / "best.pt")).eval()
+    x = Dataset.load(dataset).X[:50]
+    with torch.no_grad():
+        expected = model.forward_raw(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(NumpyEngine(path).run(x), expected, atol=1e-5, rtol=0)
+    # Without a dataset the check draws inputs from the normalisation statistics.
+    assert export(out / "last.pt", tmp_path / "b.onnx", "synthetic", "CC0")["checked_on"] == "random inputs"
+
+
+def test_export_refuses_a_mismatch_and_leaves_no_file(trained, tmp_path, monkeypatch):
+    out, _ = trained
+    real = export_module.to_mann_weights
+
+    def broken(model):  # e.g. a layout bug in the mapping: one expert bias off by 1e-3
+        weights = real(model)
+        weights.expert2_b = weights.expert2_b + np.float32(1e-3)
+        return weights
+    monkeypatch.setattr(export_module, "to_mann_weights", broken)
+    with pytest.raises(ExportError) as info:
+        export(out / "last.pt", tmp_path / "wolf.onnx", "synthetic", "CC0")
+    assert one_sentence(info.value) and "not written" in str(info.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_checkpoints_fail_with_one_sentence(trained, tmp_path):
+    out, _ = trained
+    good = torch.load(out / "last.pt", weights_only=True)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00garbage")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
+    torch.save({**good, "input_dim": 400}, tmp_path / "layout.pt")
+    torch.save({k: v for k, v in good.items() if k != "model"}, tmp_path / "nomodel.pt")
+    torch.save({**good, "config": {**good["config"], "hidden": 64}}, tmp_path / "shapes.pt")
+    state = dict(good["model"])
+    del state["expert1_b"]
+    torch.save({**good, "model": state}, tmp_path / "missing_key.pt")
+    for name in ("nothing.pt", "junk.pt", "foreign.pt", "layout.pt", "nomodel.pt", "shapes.pt", "missing_key.pt"):
+        with pytest.raises(CheckpointError) as info:
+            export(tmp_path / name, tmp_path / "m.onnx", "synthetic", "CC0")
+        assert one_sentence(info.value), (name, str(info.value))
+        assert not (tmp_path / "m.onnx").exists()
+
+
+# --------------------------------------------------------------------------- evaluate
+
+def test_evaluate_reports_model_and_baseline(stand_in_model, dataset):
+    data = Dataset.load(dataset)
+    keep = data.styles.argmax(axis=1) != STYLE_NAMES.index("hydrate")
+    report = evaluate(stand_in_model, data.X[keep], data.Y[keep], data.styles[keep], batch_size=128)
+    json.loads(json.dumps(report))
+    overall = report["overall"]
+    assert overall["frames"] == int(keep.sum()) and overall["model_nmse"] > 0 and overall["baseline_nmse"] > 0
+    assert overall["ratio"] == pytest.approx(overall["model_nmse"] / overall["baseline_nmse"])
+    assert set(report["per_style"]) == set(STYLE_NAMES) - {"hydrate"}
+    for scores in report["per_style"].values():
+        assert {"model_nmse", "baseline_nmse", "frames"} <= set(scores)
+    assert sum(s["frames"] for s in report["per_style"].values()) == overall["frames"]
+    assert set(report["per_output"]) == {"trajectory", "bones", "root", "contacts"}
+    with pytest.raises(DatasetError):
+        evaluate(stand_in_model, data.X[:0], data.Y[:0], data.styles[:0])
+    with pytest.raises(DatasetError):
+        evaluate(stand_in_model, data.X, data.Y[:, :300], data.styles)
+
+
+def test_baseline_carries_the_input_forward():
+    rng = np.random.default_rng(4)
+    X = rng.normal(0, 1, (3, INPUT_DIM)).astype(np.float32)
+    sample = lambda k: INPUT.traj.start + k * TRAJ_IN_WIDTH  # noqa: E731
+    site_y = [INPUT.bones.start + 12 * BONE_INDEX[s] + 1 for s in CONTACT_SITES]
+    X[:, site_y] = [[0.0, 0.02, 0.03, -0.1], [0.5, 0.5, 0.5, 0.5], [0.024, 0.026, 0.0, 0.0]]
+    Y = baseline_prediction(X)
+    np.testing.assert_array_equal(Y[:, OUTPUT.bones], X[:, INPUT.bones])
+    for k in range(6):  # future sample k = input sample 6 + k: pos, dir, vel
+        np.testing.assert_array_equal(Y[:, 6 * k:6 * k + 6], X[:, sample(ROOT_SAMPLE + k):sample(ROOT_SAMPLE + k) + 6])
+    root_vel = X[:, sample(ROOT_SAMPLE) + 4:sample(ROOT_SAMPLE) + 6]
+    np.testing.assert_array_equal(Y[:, OUTPUT.root], np.stack([root_vel[:, 0], 0 * root_vel[:, 0], root_vel[:, 1]], 1))
+    np.testing.assert_array_equal(Y[:, OUTPUT.contacts], [[1, 1, 0, 1], [0, 0, 0, 0], [1, 0, 1, 1]])
+
+
+def test_evaluate_scores_a_perfect_baseline_as_zero(stand_in_model):
+    rng = np.random.default_rng(2)
+    X = rng.normal(0, 0.3, (40, INPUT_DIM)).astype(np.float32)
+    styles = np.eye(NUM_STYLES, dtype=np.float32)[np.arange(40) % 2]  # idle and move only
+    report = evaluate(stand_in_model, X, baseline_prediction(X), styles)
+    assert report["overall"]["baseline_nmse"] == 0 and report["overall"]["ratio"] is None
+    assert set(report["per_style"]) == {"idle", "move"} and report["per_style"]["idle"]["frames"] == 20
+
+
+def test_schedule_restarts_at_10_30_70_and_weight_decay_is_really_applied():
+    from trainer.train import make_optimiser
+    config = TrainConfig(learning_rate=1e-3, weight_decay=2.5e-3)
+    model = MANN(2, 8)
+    optimiser, scheduler = make_optimiser(model, config, batches_per_epoch=100)
+    # Normalised decay (Loshchilov & Hutter): per step lr_factor * 2.5e-3 / sqrt(100 * 10).
+    assert optimiser.param_groups[0]["lr"] * optimiser.param_groups[0]["weight_decay"] == pytest.approx(
+        2.5e-3 / math.sqrt(1000))
+    lr_at = {}
+    for t in (5, 9.99, 10, 20, 29.99, 30, 70, 149.99):
+        scheduler.step(t)
+        lr_at[t] = optimiser.param_groups[0]["lr"]
+    assert lr_at[5] == pytest.approx(5e-4) and lr_at[20] == pytest.approx(5e-4)
+    assert lr_at[10] == lr_at[30] == lr_at[70] == pytest.approx(1e-3)
+    assert max(lr_at[9.99], lr_at[29.99], lr_at[149.99]) < 1e-6
+    plain, _ = make_optimiser(model, TrainConfig(weight_decay_normalised=False), 100)
+    assert plain.param_groups[0]["weight_decay"] == 2.5e-3

@@ -1,0 +1,143 @@
+"""`python -m trainer labels|prepare|train|export|evaluate|reproduce ...`.
+
+Bad input ends with one sentence on stderr and exit status 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from blender_addon.core.errors import MannError
+
+TRAINED_ON = ("the MANN dog motion-capture data (Zhang, Starke, Komura, Saito, SIGGRAPH 2018; University of "
+              "Edinburgh): real clips with automatic style labels, IK-synthesised sneak/eat/hydrate, mirrored")
+LICENSE = ("Research and education use only: the training data is published by the University of Edinburgh "
+           "for research and education and is not licensed for redistribution or commercial use.")
+DEFAULT_MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mann_dog_mocap"
+
+
+def default_bvh_dir() -> str:
+    return os.environ.get("MANN_MOCAP_DIR", str(DEFAULT_MOCAP))
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m trainer", description="Train the MANN wolf from dog mocap.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    lab = sub.add_parser("labels", help="label every clip, write editable label files, print the style breakdown")
+    lab.add_argument("bvh", nargs="?", default=None, help="folder of BVH clips (default: $MANN_MOCAP_DIR)")
+    lab.add_argument("--labels", default="data/labels", help="folder of per-clip label files (default data/labels)")
+    lab.add_argument("--png", help="also draw a style timeline PNG per clip into this folder")
+
+    prep = sub.add_parser("prepare", help="build the training dataset (X 516, Y 367) from BVH clips")
+    prep.add_argument("--bvh", default=None, help="folder of BVH clips (default: $MANN_MOCAP_DIR)")
+    prep.add_argument("--out", required=True, help="dataset .npz to write")
+    prep.add_argument("--labels", default="data/labels", help="folder of per-clip label files (default data/labels)")
+    prep.add_argument("--no-mirror", action="store_true", help="do not add mirrored copies")
+    prep.add_argument("--no-ik-styles", action="store_true", help="do not synthesise sneak/eat/hydrate")
+    prep.add_argument("--workers", type=int, default=None, help="processes (default: one per CPU)")
+    prep.add_argument("--seed", type=int, default=0)
+
+    tr = sub.add_parser("train", help="train (or resume training) a MANN on a dataset")
+    tr.add_argument("dataset")
+    tr.add_argument("--out", help="run folder (checkpoints, metrics.csv, loss.png)")
+    tr.add_argument("--config", help="JSON/TOML file of TrainConfig overrides")
+    tr.add_argument("--preset", help="a named preset of trainer/config.py")
+    tr.add_argument("--no-resume", action="store_true", help="start afresh even if the run folder has a checkpoint")
+
+    ex = sub.add_parser("export", help="export a checkpoint to the add-on's .onnx (checked against onnxruntime)")
+    ex.add_argument("checkpoint")
+    ex.add_argument("--out", required=True)
+    ex.add_argument("--dataset", help="check parity on rows of this dataset (default: random inputs)")
+    ex.add_argument("--trained-on", default=TRAINED_ON)
+    ex.add_argument("--license", default=LICENSE)
+
+    ev = sub.add_parser("evaluate", help="one-step error of a model on BVH clips next to a no-learning baseline")
+    ev.add_argument("--model", required=True)
+    ev.add_argument("--bvh", required=True, help="folder of BVH clips to score")
+    ev.add_argument("--json", required=True, help="where to write the scores")
+    ev.add_argument("--labels", default="data/labels", help="folder of per-clip label files")
+
+    rep = sub.add_parser("reproduce", help="prepare, train, export and evaluate the shipped model in one go")
+    rep.add_argument("--bvh", default=None, help="folder of BVH clips (default: $MANN_MOCAP_DIR)")
+    rep.add_argument("--work", default="data/run", help="working folder (dataset, checkpoints, reports)")
+    rep.add_argument("--out", default="blender_addon/models/mann_wolf.onnx")
+    rep.add_argument("--config", help="JSON/TOML file of TrainConfig overrides")
+    rep.add_argument("--preset", default=None)
+    return p
+
+
+def _labels(args, extra) -> None:
+    from .labels import labels_command
+    print(labels_command(args.bvh or default_bvh_dir(), args.labels, args.png))
+
+
+def _prepare(args, extra) -> None:
+    from .bvh import list_bvh
+    from .dataset import build_dataset
+    start = time.perf_counter()
+    data = build_dataset(list_bvh(args.bvh or default_bvh_dir()), labels_dir=args.labels, mirror=not args.no_mirror,
+                         ik_styles=not args.no_ik_styles, seed=args.seed, workers=args.workers)
+    data.save(args.out)
+    sources = {str(n): int((data.source == i).sum()) for i, n in enumerate(data.source_names)}
+    print(f"Wrote {args.out}: {len(data.X)} samples from {len(data.group_names)} clips in "
+          f"{time.perf_counter() - start:.1f} s; rows by source: {sources}")
+
+
+def _train(args, extra) -> None:
+    from .train import train_command
+    result = train_command(args.dataset, args.out, args.config, extra, args.preset, resume=not args.no_resume)
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, one summary
+        print(json.dumps(result, indent=2))
+
+
+def _export(args, extra) -> None:
+    from .export import export_command
+    print(json.dumps(export_command(args.checkpoint, args.out, args.trained_on, args.license, dataset=args.dataset),
+                     indent=2))
+
+
+def _evaluate(args, extra) -> None:
+    from .bvh import list_bvh
+    from .dataset import build_dataset
+    from .evaluate import evaluate
+    data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=False, ik_styles=False, progress=False)
+    scores = evaluate(args.model, data.X, data.Y, data.styles)
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(scores, indent=2))
+    o = scores["overall"]
+    print(f"{o['frames']} frames: model nMSE {o['model_nmse']:.4f}, baseline {o['baseline_nmse']:.4f} -> {args.json}")
+
+
+def _reproduce(args, extra) -> None:
+    from .bvh import list_bvh
+    from .dataset import build_dataset
+    from .export import export_command
+    from .train import train_command
+    work = Path(args.work)
+    dataset = work / "dataset.npz"
+    if not dataset.exists():
+        build_dataset(list_bvh(args.bvh or default_bvh_dir()), labels_dir=work / "labels").save(dataset)
+    result = train_command(dataset, work / "train", args.config, extra, args.preset, resume=True)
+    print(json.dumps(export_command(result["best"], args.out, TRAINED_ON, LICENSE, dataset=dataset), indent=2))
+
+
+def main(argv=None) -> int:
+    args, extra = _parser().parse_known_args(argv)
+    if extra and args.command not in ("train", "reproduce"):
+        _parser().error(f"unrecognised arguments: {' '.join(extra)}")
+    try:
+        {"labels": _labels, "prepare": _prepare, "train": _train, "export": _export, "evaluate": _evaluate,
+         "reproduce": _reproduce}[args.command](args, extra)
+    except MannError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""Training hyper-parameters, and the trainer's error types.
+
+Defaults are the thesis's (REFERENCE_IMPL.md §4.3), with its bugs fixed: weight
+decay is really applied, a validation split is held out, the learning rate is
+not capped above zero. A setting comes from, in rising priority: the defaults,
+a preset, a JSON/TOML file, `--key value` overrides.
+
+The error types live here, in a module without torch, so that every trainer
+module (evaluate needs no torch) raises the same one-sentence MannErrors.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+import typing
+from dataclasses import asdict, dataclass, field, fields
+
+from blender_addon.core.errors import MannError
+from blender_addon.core.mann_model import GATING_HIDDEN
+
+
+# A column this flat (constant up to float noise) is normalised with std 1, in training and evaluation.
+MIN_STD = 1e-6
+
+
+class ConfigError(MannError, ValueError):
+    """A training setting is unknown or has an unusable value."""
+
+
+class CheckpointError(MannError):
+    """The checkpoint is missing, not a trainer checkpoint, or of another layout."""
+
+
+class ExportError(MannError):
+    """The exported model would not compute what the checkpoint computes."""
+
+
+@dataclass
+class TrainConfig:
+    # model (the thesis: 8 experts, 512 hidden, gating 22-32-32-8)
+    experts: int = 8
+    hidden: int = 512
+    gating_hidden: int = GATING_HIDDEN   # fixed by the model file format
+    dropout: float = 0.3                 # the thesis's keep_prob 0.7
+    dropout_inputs: bool = True          # the thesis also drops network and gating inputs
+    # optimisation
+    epochs: int = 150                    # = 10 + 20 + 40 + 80: ends at the bottom of the 4th cosine cycle
+    batch_size: int = 32                 # global: split across DDP processes
+    learning_rate: float = 1e-4
+    weight_decay: float = 2.5e-3
+    # True: `weight_decay` is the normalised decay of Loshchilov & Hutter (as the thesis
+    # meant it): per step the weights shrink by lr_factor * weight_decay / sqrt(batches
+    # per epoch * restart_epochs). False: torch AdamW's plain coefficient (shrink by
+    # lr * weight_decay, i.e. 2.5e-7 per step at the defaults: next to nothing).
+    weight_decay_normalised: bool = True
+    restart_epochs: int = 10             # cosine annealing with warm restarts: T_0 ...
+    restart_mult: int = 2                # ... and T_mult (cycles of 10, 20, 40, 80 epochs)
+    min_learning_rate: float = 0.0
+    # data split (by clip: a clip, its mirror and its IK variants stay together)
+    validation_fraction: float = 0.1     # of the clips, drawn with `seed`
+    validation_groups: list[str] = field(default_factory=list)  # explicit clip names; overrides the fraction
+    seed: int = 23456                    # the thesis's seed
+    # running
+    device: str = "auto"                 # auto (cuda if available) | cpu | cuda | cuda:N
+    threads: int = 0                     # CPU intra-op threads, 0 = torch's default; batching needs no workers
+    eval_batch_size: int = 8192
+    checkpoint_every: int = 1            # epochs between last.pt writes (best.pt whenever it improves)
+    out_dir: str = "out/train"
+    progress: bool = True                # tqdm bar
+
+    def validate(self) -> "TrainConfig":
+        def need(ok: bool, sentence: str):
+            if not ok:
+                raise ConfigError(sentence)
+        need(self.experts >= 1, f"experts must be at least 1, not {self.experts}.")
+        need(self.hidden >= 1, f"hidden must be at least 1, not {self.hidden}.")
+        need(self.gating_hidden == GATING_HIDDEN,
+             f"gating_hidden must be {GATING_HIDDEN}, as the model file format fixes it, not {self.gating_hidden}.")
+        need(0 <= self.dropout < 1, f"dropout must be in [0, 1), not {self.dropout}.")
+        need(self.epochs >= 1, f"epochs must be at least 1, not {self.epochs}.")
+        need(self.batch_size >= 1, f"batch_size must be at least 1, not {self.batch_size}.")
+        need(self.learning_rate > 0, f"learning_rate must be positive, not {self.learning_rate}.")
+        need(self.weight_decay >= 0, f"weight_decay must not be negative, not {self.weight_decay}.")
+        need(self.restart_epochs >= 1 and self.restart_mult >= 1,
+             "restart_epochs and restart_mult must be at least 1.")
+        need(0 <= self.validation_fraction < 1,
+             f"validation_fraction must be in [0, 1), not {self.validation_fraction}.")
+        need(self.checkpoint_every >= 1, f"checkpoint_every must be at least 1, not {self.checkpoint_every}.")
+        need(self.eval_batch_size >= 1, f"eval_batch_size must be at least 1, not {self.eval_batch_size}.")
+        need(self.threads >= 0, f"threads must not be negative, not {self.threads}.")
+        need(self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"),
+             f"device must be auto, cpu, cuda or cuda:N, not '{self.device}'.")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "TrainConfig":
+        return replace_settings(cls(), values)
+
+
+# Settings that only say how to run, so a resumed run may change them.
+RUN_SETTINGS = ("epochs", "device", "threads", "eval_batch_size", "checkpoint_every", "out_dir", "progress")
+
+# Larger batches for speed. Adam's step size should grow about with the square root of
+# the batch, so the learning rate does; the normalised weight decay adapts to the number
+# of batches by itself. Training samples/s at the thesis size on 2 CPU threads (fused
+# AdamW, best of several runs on a shared machine): batch 32 ~3,000, 256 ~6,500,
+# 1024 ~7,400. Neither preset has been checked against the thesis setting on real data.
+PRESETS = {
+    "thesis": {},
+    "fast": {"batch_size": 256, "learning_rate": 3e-4},   # CPU: ~2x the samples/s of batch 32
+    "gpu": {"batch_size": 1024, "learning_rate": 5e-4},   # a GPU is idle at batch 32 (launch-bound)
+}
+
+
+def _field_types() -> dict[str, object]:
+    hints = typing.get_type_hints(TrainConfig)
+    return {f.name: hints[f.name] for f in fields(TrainConfig)}
+
+
+def _coerce(name: str, kind, value):
+    """`value` (from a file, or a CLI string) as the field's type."""
+    text = isinstance(value, str)
+    try:
+        if kind is bool:
+            if isinstance(value, bool):
+                return value
+            if text and value.strip().lower() in ("1", "true", "yes", "on"):
+                return True
+            if text and value.strip().lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if kind is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError
+            return int(value)
+        if kind is float:
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value)
+        if kind is str:
+            return str(value)
+        if typing.get_origin(kind) is list:
+            items = [v.strip() for v in value.split(",")] if text else list(value)
+            return [str(v) for v in items if str(v)]
+    except (ValueError, TypeError):
+        pass
+    raise ConfigError(f"Training setting '{name}' must be {getattr(kind, '__name__', 'a list of names')}, "
+                      f"not {value!r}.")
+
+
+def replace_settings(config: TrainConfig, values: dict) -> TrainConfig:
+    """A copy of `config` with `values` (names may use - or _) applied and checked."""
+    kinds = _field_types()
+    out = TrainConfig(**config.to_dict())
+    for key, value in values.items():
+        name = key.replace("-", "_")
+        if name not in kinds:
+            raise ConfigError(f"Unknown training setting '{key}'; known settings: {', '.join(kinds)}.")
+        setattr(out, name, _coerce(name, kinds[name], value))
+    return out.validate()
+
+
+def read_config_file(path: str | os.PathLike) -> dict:
+    """The settings in a .json or .toml file."""
+    shown = os.fspath(path)
+    if not os.path.isfile(shown):
+        raise ConfigError(f"Config file '{shown}' does not exist.")
+    try:
+        with open(shown, "rb") as f:
+            values = tomllib.load(f) if shown.lower().endswith(".toml") else json.load(f)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"Config file '{shown}' is not valid {'TOML' if shown.endswith('.toml') else 'JSON'} "
+                          f"({exc}).") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"Config file '{shown}' must hold a table of settings.")
+    return values
+
+
+def parse_overrides(args: list[str]) -> dict[str, str]:
+    """['--epochs', '10', '--device=cuda'] -> {'epochs': '10', 'device': 'cuda'}."""
+    values, i = {}, 0
+    while i < len(args):
+        arg = args[i]
+        if not arg.startswith("--") or len(arg) == 2:
+            raise ConfigError(f"Expected a '--setting value' pair, found '{arg}'.")
+        if "=" in arg:
+            key, value = arg[2:].split("=", 1)
+            i += 1
+        else:
+            if i + 1 >= len(args):
+                raise ConfigError(f"Setting '{arg}' lacks a value.")
+            key, value = arg[2:], args[i + 1]
+            i += 2
+        values[key] = value
+    return values
+
+
+def load_config(config_file: str | os.PathLike | None = None, overrides: dict | list[str] | None = None,
+                preset: str | None = None) -> TrainConfig:
+    """Defaults < preset < config file < overrides. A file or override may also name `preset`."""
+    from_file = read_config_file(config_file) if config_file else {}
+    if isinstance(overrides, (list, tuple)):
+        overrides = parse_overrides(list(overrides))
+    overrides = dict(overrides or {})
+    preset = overrides.pop("preset", None) or from_file.pop("preset", None) or preset or "thesis"
+    from_file.pop("preset", None)
+    if preset not in PRESETS:
+        raise ConfigError(f"Unknown preset '{preset}'; known presets: {', '.join(PRESETS)}.")
+    config = replace_settings(TrainConfig(), PRESETS[preset])
+    return replace_settings(replace_settings(config, from_file), overrides)

@@ -1,0 +1,424 @@
+"""Train a MANN on a prepared dataset (.npz from `python -m trainer prepare`).
+
+    python -m trainer train data/wolf.npz --out out/train [--preset fast] [--epochs 10 ...]
+    torchrun --nproc_per_node 4 -m trainer train ...      (DistributedDataParallel)
+
+The split is by clip (`group`), so a clip, its mirror image and its IK-style
+variants never sit on both sides. The normalisation comes from the training
+rows only. The whole dataset lives on the device as two tensors and batches
+are gathered by index: no DataLoader. Every epoch the order is reshuffled, the
+learning rate follows a cosine with warm restarts stepped every batch, and
+<out>/last.pt, best.pt, metrics.csv and loss.png are rewritten (rank 0 only).
+
+Randomness is re-derived from (seed, epoch, rank) at the start of every epoch
+(shuffle and dropout masks), so resuming from last.pt continues bit for bit
+without saving generator states, on any number of processes.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as torch_dist
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from blender_addon.core.features import INPUT_DIM, NUM_STYLES, OUTPUT_DIM, STYLE_NAMES
+from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
+from .dataset import Dataset, DatasetError
+from .model import MANN
+
+CHECKPOINT_FORMAT = "mann-trainer-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+# --------------------------------------------------------------------------- data
+
+def split_groups(data: Dataset, config: TrainConfig) -> list[str]:
+    """The names of the validation clips: as listed, or a seeded fraction of the clips present."""
+    present = sorted({str(name) for name in data.group_names[np.unique(data.group)]})
+    if config.validation_groups:
+        unknown = [g for g in config.validation_groups if g not in present]
+        if unknown:
+            raise DatasetError(f"The validation clips {', '.join(unknown)} are not in the dataset.")
+        return sorted(set(config.validation_groups))
+    if config.validation_fraction == 0 or len(present) < 2:
+        return []
+    count = min(max(1, round(config.validation_fraction * len(present))), len(present) - 1)
+    rng = np.random.default_rng(config.seed)
+    return sorted(present[i] for i in rng.choice(len(present), count, replace=False))
+
+
+def safe_std(values: np.ndarray) -> np.ndarray:
+    """Per-column population std (as the thesis), with flat columns set to 1."""
+    std = np.asarray(values, np.float64).std(axis=0)
+    return np.where(std < MIN_STD, 1.0, std)
+
+
+def normalisation(X: np.ndarray, Y: np.ndarray) -> dict[str, np.ndarray]:
+    stats = {"x_mean": X.mean(axis=0, dtype=np.float64), "x_std": safe_std(X),
+             "y_mean": Y.mean(axis=0, dtype=np.float64), "y_std": safe_std(Y)}
+    return {k: v.astype(np.float32) for k, v in stats.items()}
+
+
+# --------------------------------------------------------------------------- devices
+
+class Distributed:
+    """The torchrun environment (WORLD_SIZE, RANK, LOCAL_RANK); a no-op in a single process."""
+
+    def __init__(self):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.active = self.world > 1
+        self._owned = False
+
+    def start(self, device: torch.device) -> None:
+        if self.active and not torch_dist.is_initialized():
+            torch_dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+            self._owned = True
+
+    def sum(self, tensor: torch.Tensor) -> torch.Tensor:
+        if self.active:
+            torch_dist.all_reduce(tensor)
+        return tensor
+
+    def close(self) -> None:
+        if self._owned:
+            torch_dist.destroy_process_group()
+            self._owned = False
+
+
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ConfigError("device cuda was asked for, but torch sees no CUDA GPU; use device cpu or auto.")
+        device = torch.device(name if ":" in name else f"cuda:{local_rank}")
+        torch.cuda.set_device(device)
+        return device
+    return torch.device(name)
+
+
+def epoch_seed(seed: int, epoch: int, rank: int = 0) -> int:
+    return int(np.random.SeedSequence([seed, epoch, rank]).generate_state(1)[0])
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+def save_checkpoint(state: dict, path: Path) -> None:
+    temp = path.with_name(path.name + ".partial")
+    torch.save(state, temp)
+    os.replace(temp, path)  # never half a checkpoint, even when killed mid-write
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """A trainer checkpoint, checked against this layout; problems are one-sentence CheckpointErrors."""
+    shown = os.fspath(path)
+    name = os.path.basename(shown)
+    if not os.path.isfile(shown):
+        raise CheckpointError(f"Checkpoint '{shown}' does not exist.")
+    try:
+        ckpt = torch.load(shown, map_location=map_location, weights_only=True)
+    except Exception:  # not a torch file, truncated, or holding objects other than tensors and plain data
+        raise CheckpointError(f"'{shown}' is not a checkpoint written by this trainer (torch cannot load it).") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"'{name}' is not a checkpoint written by this trainer.")
+    missing = [k for k in ("version", "input_dim", "output_dim", "config", "epoch", "model") if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"Checkpoint '{name}' lacks {', '.join(missing)}, so it cannot be used.")
+    if (ckpt["input_dim"], ckpt["output_dim"]) != (INPUT_DIM, OUTPUT_DIM):
+        raise CheckpointError(f"Checkpoint '{name}' maps {ckpt['input_dim']} inputs to {ckpt['output_dim']} "
+                              f"outputs, but this add-on's layout maps {INPUT_DIM} to {OUTPUT_DIM}.")
+    model_from_checkpoint(ckpt, name)  # the weights must fit the stated experts and hidden size
+    return ckpt
+
+
+def model_from_checkpoint(ckpt: dict, name: str = "checkpoint") -> MANN:
+    """The checkpoint's MANN (on the CPU, dropout as trained; call .eval() for inference)."""
+    try:
+        config = TrainConfig.from_dict(ckpt["config"])
+    except ConfigError as exc:
+        raise CheckpointError(f"Checkpoint '{name}' has unusable settings: {exc}") from None
+    model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs)
+    try:
+        model.load_state_dict(ckpt["model"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        first = str(exc).strip().splitlines()
+        detail = next((l.strip() for l in first[1:] if l.strip()), first[0] if first else "")[:160]
+        raise CheckpointError(f"Checkpoint '{name}' holds weights of another layout ({detail}).") from None
+    return model
+
+
+def _resumed_config(saved: dict, given: TrainConfig, path: Path) -> TrainConfig:
+    """The checkpoint's settings with the given run settings; other differences are refused."""
+    config = TrainConfig.from_dict(saved)
+    changed = [f"{f.name} {getattr(config, f.name)!r}, not {getattr(given, f.name)!r}" for f in fields(TrainConfig)
+               if f.name not in RUN_SETTINGS and getattr(config, f.name) != getattr(given, f.name)]
+    if changed:
+        raise ConfigError(f"'{path}' was trained with other settings ({'; '.join(changed)}); repeat them, "
+                          "train into another folder, or start afresh without resuming.")
+    for name in RUN_SETTINGS:
+        setattr(config, name, getattr(given, name))
+    return config
+
+
+# --------------------------------------------------------------------------- reports
+
+def metric_columns() -> list[str]:
+    return (["epoch", "train_loss", "val_loss", "learning_rate", "samples_per_s", "seconds"]
+            + [f"val_loss_{s}" for s in STYLE_NAMES])
+
+
+def write_metrics(out: Path, metrics: list[dict]) -> None:
+    temp = out / "metrics.csv.partial"
+    with open(temp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(metric_columns())
+        for row in metrics:
+            writer.writerow(["" if isinstance(row[c], float) and math.isnan(row[c]) else
+                             f"{row[c]:.8g}" if isinstance(row[c], float) else row[c] for c in metric_columns()])
+    os.replace(temp, out / "metrics.csv")
+
+
+def plot_losses(out: Path, metrics: list[dict]) -> None:
+    # The object-oriented Agg canvas: no pyplot, so no GUI backend and no global state.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 4.5), tight_layout=True)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    epochs = [m["epoch"] for m in metrics]
+    ax.plot(epochs, [m["train_loss"] for m in metrics], label="train", marker="." if len(epochs) < 30 else None)
+    if not all(math.isnan(m["val_loss"]) for m in metrics):
+        ax.plot(epochs, [m["val_loss"] for m in metrics], label="validation", marker="." if len(epochs) < 30 else None)
+    ax.set(xlabel="epoch", ylabel="MSE of normalised outputs", yscale="log", title="MANN training")
+    ax.grid(alpha=0.3)
+    lr = ax.twinx()
+    lr.plot(epochs, [m["learning_rate"] for m in metrics], color="grey", lw=0.8, ls="--", label="learning rate")
+    lr.set_ylabel("learning rate (last batch of the epoch)")
+    handles = ax.get_legend_handles_labels()[0] + lr.get_legend_handles_labels()[0]
+    ax.legend(handles=handles, loc="upper right")
+    fig.savefig(out / "loss.png.partial.png", dpi=100)
+    os.replace(out / "loss.png.partial.png", out / "loss.png")
+
+
+# --------------------------------------------------------------------------- training
+
+def make_optimiser(model: MANN, config: TrainConfig, batches_per_epoch: int):
+    decay = config.weight_decay
+    if config.weight_decay_normalised:
+        # torch's AdamW shrinks by lr_t * decay; Loshchilov & Hutter's normalised decay
+        # shrinks by (lr_t / lr) * weight_decay / sqrt(batches per epoch * T_0).
+        decay = config.weight_decay / (config.learning_rate * math.sqrt(batches_per_epoch * config.restart_epochs))
+    # fused: one kernel over all parameters (CPU and CUDA); at batch 32 the optimiser step
+    # costs about as much as the network, and fusing roughly halves it.
+    optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, betas=(0.9, 0.999), eps=1e-8,
+                                  weight_decay=decay, fused=True)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(
+        optimiser, T_0=config.restart_epochs, T_mult=config.restart_mult, eta_min=config.min_learning_rate)
+    return optimiser, scheduler
+
+
+@torch.no_grad()
+def validation_losses(model: MANN, x: torch.Tensor, y: torch.Tensor, style: torch.Tensor, batch: int,
+                      dist: Distributed) -> tuple[float, list[float]]:
+    """Mean MSE over the validation rows, overall and per (argmax) style; NaN where no rows."""
+    model.eval()
+    sums = torch.zeros(2, NUM_STYLES, dtype=torch.float64, device=x.device)  # error sums, row counts
+    for start in range(dist.rank * batch, len(x), batch * dist.world):  # DDP: each rank a share
+        rows = slice(start, start + batch)
+        err = (model(x[rows]) - y[rows]).square().mean(dim=1).double()
+        onehot = F.one_hot(style[rows], NUM_STYLES).double()
+        sums[0] += err @ onehot
+        sums[1] += onehot.sum(dim=0)
+    sums = dist.sum(sums).cpu().numpy()
+    total = float(sums[0].sum() / sums[1].sum()) if sums[1].sum() else math.nan
+    return total, [float(s / c) if c else math.nan for s, c in zip(*sums)]
+
+
+def train(config: TrainConfig, dataset_path: str | os.PathLike, out_dir: str | os.PathLike | None = None,
+          resume: bool = True) -> dict:
+    """Train (or continue from <out>/last.pt) and return a summary of the run."""
+    config = config.validate()
+    dist = Distributed()
+    try:
+        return _train(config, dataset_path, Path(out_dir or config.out_dir), resume, dist)
+    finally:
+        dist.close()
+
+
+def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Distributed) -> dict:
+    device = resolve_device(config.device, dist.local_rank)
+    dist.start(device)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    is_main = dist.rank == 0
+    data = Dataset.load(dataset_path)
+    last_path, best_path = out / "last.pt", out / "best.pt"
+    ckpt = load_checkpoint(last_path) if resume and last_path.exists() else None
+    if ckpt:
+        config = _resumed_config(ckpt["config"], config, last_path)
+        if ckpt["dataset"] != {"rows": data.rows, "groups": data.group_names.tolist()}:
+            raise DatasetError(f"'{last_path}' was trained on another dataset than '{dataset_path}'; "
+                               "train into another folder or without resuming.")
+    if config.batch_size % dist.world:
+        raise ConfigError(f"batch_size {config.batch_size} does not split evenly over {dist.world} processes.")
+
+    val_groups = ckpt["split"]["validation_groups"] if ckpt else split_groups(data, config)
+    is_val = np.isin(data.group_names[data.group], val_groups)
+    train_rows, val_rows = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    if len(train_rows) == 0:
+        raise DatasetError(f"The training split is empty: all {len(val_groups)} clips are held out for validation.")
+    batches = len(train_rows) // config.batch_size  # the remainder (< one batch) is dropped, differently each epoch
+    if batches == 0:
+        raise DatasetError(f"The training split has {len(train_rows)} rows, fewer than one batch of "
+                           f"{config.batch_size}; lower batch_size.")
+
+    stats = normalisation(data.X[train_rows], data.Y[train_rows])
+    model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs, seed=config.seed)
+    model.set_normalisation(**stats)
+    model.to(device)
+    optimiser, scheduler = make_optimiser(model, config, batches)
+    metrics, best, start = [], {"epoch": 0, "loss": math.inf}, 0
+    if ckpt:
+        model.load_state_dict(ckpt["model"])
+        optimiser.load_state_dict(ckpt["optimizer"])  # moves its state to the parameters' device
+        scheduler.load_state_dict(ckpt["scheduler"])
+        metrics, best, start = list(ckpt["metrics"]), dict(ckpt["best"]), ckpt["epoch"]
+    net = model
+    if dist.active:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
+
+    def normalised(array, rows, mean, std):  # one copy of the rows, normalised in place, on the device
+        values = array[rows]
+        values -= mean
+        values /= std
+        return torch.from_numpy(values).to(device)
+    x_train, x_val = (normalised(data.X, rows, stats["x_mean"], stats["x_std"]) for rows in (train_rows, val_rows))
+    y_train, y_val = (normalised(data.Y, rows, stats["y_mean"], stats["y_std"]) for rows in (train_rows, val_rows))
+    val_style = torch.from_numpy(data.styles[val_rows].argmax(axis=1)).to(device)
+    dataset_info = {"rows": data.rows, "groups": data.group_names.tolist()}
+    del data  # the raw arrays are no longer needed
+
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        if ckpt:
+            print(f"resuming {last_path} after epoch {start} of {config.epochs}")
+        else:
+            print(f"training on {len(train_rows)} rows ({batches} batches of {config.batch_size}), validating on "
+                  f"{len(val_rows)} rows of {len(val_groups)} clips, device {device}, {dist.world} process(es)")
+    local_batch = config.batch_size // dist.world
+    for epoch in range(start, config.epochs):
+        torch.manual_seed(epoch_seed(config.seed, epoch, dist.rank))  # dropout masks
+        order = torch.randperm(len(train_rows), generator=torch.Generator().manual_seed(epoch_seed(config.seed, epoch)))
+        # Every rank draws the same order and takes its own share of each global batch.
+        order = order[:batches * config.batch_size].view(batches, config.batch_size)[:, dist.rank::dist.world]
+        order = order.to(device)
+        net.train()
+        loss_sum = torch.zeros((), device=device)
+        bar = tqdm(total=batches * config.batch_size, unit="sample", unit_scale=True, leave=False, dynamic_ncols=True,
+                   desc=f"epoch {epoch + 1}/{config.epochs}",
+                   disable=None if config.progress and is_main else True)  # None: only on a terminal
+        began = time.perf_counter()
+        for b in range(batches):
+            rows = order[b]
+            loss = F.mse_loss(net(x_train[rows]), y_train[rows])
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            last_lr = optimiser.param_groups[0]["lr"]
+            scheduler.step(epoch + (b + 1) / batches)  # fractional epochs: the cosine moves every batch
+            loss_sum += loss.detach()
+            bar.update(local_batch * dist.world)
+            if b % 100 == 99:
+                bar.set_postfix(loss=f"{loss_sum.item() / (b + 1):.4f}", refresh=False)
+        bar.close()
+        train_loss = float(dist.sum(loss_sum.double()).item() / (batches * dist.world))  # .item() syncs a GPU
+        seconds = time.perf_counter() - began  # training only, not validation
+        val_loss, per_style = validation_losses(model, x_val, y_val, val_style, config.eval_batch_size, dist)
+        row = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
+               "learning_rate": float(last_lr),  # of the epoch's last batch (the next may restart)
+               "samples_per_s": batches * config.batch_size / seconds, "seconds": seconds,
+               **{f"val_loss_{s}": v for s, v in zip(STYLE_NAMES, per_style)}}
+        metrics.append(row)
+        score = train_loss if math.isnan(val_loss) else val_loss  # no validation clips: the best train loss
+        improved = score < best["loss"]
+        if improved:
+            best = {"epoch": epoch + 1, "loss": score}
+        if not is_main:
+            continue
+        print(f"epoch {epoch + 1}/{config.epochs}: train {train_loss:.5f}, validation {val_loss:.5f}, "
+              f"{row['samples_per_s']:,.0f} samples/s{' (best)' if improved else ''}", flush=True)
+        save_last = (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs
+        if save_last or improved:
+            state = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                     "input_dim": INPUT_DIM, "output_dim": OUTPUT_DIM, "config": config.to_dict(),
+                     "epoch": epoch + 1, "model": model.state_dict(), "optimizer": optimiser.state_dict(),
+                     "scheduler": scheduler.state_dict(), "train_loss": train_loss, "val_loss": val_loss,
+                     "split": {"validation_groups": list(val_groups), "train_rows": len(train_rows),
+                               "validation_rows": len(val_rows)},
+                     "normalisation": {k: torch.from_numpy(v) for k, v in stats.items()},
+                     "dataset": dataset_info, "metrics": metrics, "best": best}
+            save_checkpoint(state, last_path if save_last else best_path)
+            if save_last and improved:
+                shutil.copyfile(last_path, best_path.with_name("best.pt.partial"))
+                os.replace(best_path.with_name("best.pt.partial"), best_path)
+        write_metrics(out, metrics)
+        plot_losses(out, metrics)
+
+    final = metrics[-1] if metrics else {}
+    return {"out_dir": str(out), "epochs": config.epochs, "train_rows": len(train_rows),
+            "validation_rows": len(val_rows), "validation_groups": list(val_groups),
+            "train_loss": final.get("train_loss"), "val_loss": final.get("val_loss"),
+            "best_epoch": best["epoch"], "best_loss": best["loss"],
+            "last": str(last_path), "best": str(best_path)}
+
+
+def train_command(dataset: str | os.PathLike, out: str | os.PathLike | None = None,
+                  config_file: str | os.PathLike | None = None, overrides: list[str] | dict | None = None,
+                  preset: str | None = None, resume: bool = True) -> dict:
+    """`python -m trainer train DATASET [--out DIR] [--config FILE] [--preset NAME] [--no-resume] [--key value ...]`."""
+    config = load_config(config_file, overrides, preset)
+    return train(config, dataset, out or config.out_dir, resume=resume)
+
+
+def measure_throughput(experts: int = 8, hidden: int = 512, batch_size: int = 32, seconds: float = 2.0,
+                       trials: int = 3, threads: int = 0, device: str = "cpu") -> float:
+    """Training samples/s (gather, forward, backward, AdamW step) on random data: the best of
+    `trials` timings, as other processes on a shared machine only ever slow it down."""
+    if threads:
+        torch.set_num_threads(threads)
+    dev = resolve_device(device)
+    model = MANN(experts, hidden, seed=0).to(dev).train()
+    optimiser, scheduler = make_optimiser(model, TrainConfig(batch_size=batch_size), 1000)
+    x = torch.randn(max(batch_size * 8, 4096), INPUT_DIM, device=dev)
+    y = torch.randn(len(x), OUTPUT_DIM, device=dev)
+
+    def step(i):
+        rows = torch.randint(len(x), (batch_size,), device=dev)
+        loss = F.mse_loss(model(x[rows]), y[rows])
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        scheduler.step(i / 1000)
+        return loss
+    for i in range(3):
+        step(i)
+    best = 0.0
+    for _ in range(trials):
+        done, began = 0, time.perf_counter()
+        while time.perf_counter() - began < seconds:
+            step(done).item()  # .item(): wait for a GPU to finish
+            done += 1
+        best = max(best, done * batch_size / (time.perf_counter() - began))
+    return best
