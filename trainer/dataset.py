@@ -232,4 +232,4 @@ def _progress(iterable, total: int, enabled: bool):
     if not enabled:
         return iterable
     from tqdm import tqdm
-    return tqdm(iterable, total=total, desc="clips", unit="clip")
+    return tqdm(iterable, total=total, desc="clips", unit="clip", disable=None)  # no bar when not a terminal
