@@ -14,6 +14,7 @@ Beyond the clip's ends the trajectory is point-reflected in time.
 from __future__ import annotations
 
 import os
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,7 +193,7 @@ def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     variants = [clip]
     if ik_styles:
         from .ik_styles import synthesize_styles
-        variants += synthesize_styles(clip, clip.styles, np.random.default_rng([seed, len(clip.name)]))
+        variants += synthesize_styles(clip, clip.styles, np.random.default_rng([seed, zlib.crc32(clip.name.encode())]))
     if mirror:
         variants += [mirror_clip(v) for v in variants]
     return [(("mirror:" if v.mirrored else "") + (v.source or "mocap"), *clip_features(v)) for v in variants]
