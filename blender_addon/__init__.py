@@ -38,4 +38,7 @@ def unregister():
     _registered.clear()
 
 
-_registered: list = []
+# Kept across importlib.reload (addon_utils reloads a package whose file changed): a reload
+# must not forget that the classes are registered, or the next register() fails.
+if "_registered" not in globals():
+    _registered: list = []

@@ -145,6 +145,7 @@ def write_action(wolf, motion, frame_start: int):
     wolf.mann.baked_action = action
     if previous is not None and previous != action and previous.users == 0:
         bpy.data.actions.remove(previous)
+        action.name = f"{ACTION_PREFIX} {wolf.name}"  # take back the name the removed bake held
     return action
 
 
@@ -175,12 +176,75 @@ def engine_for(context):
     path = bpy.path.abspath(prefs.model_path) if prefs and prefs.model_path else None
     threads = prefs.threads if prefs else 1
     backend = {"AUTO": "auto", "ONNXRUNTIME": "onnxruntime", "NUMPY": "numpy"}[prefs.engine if prefs else "AUTO"]
-    key = (path, threads, backend)
+    # The file's modification time is part of the key, so a retrained model at the same path is reloaded.
+    key = (path, _mtime(path), threads, backend)
     if key not in _ENGINES:
         _ENGINES.clear()
         _ENGINES[key] = open_model(path, threads=threads, backend=backend)
     return _ENGINES[key]
 
 
+def _mtime(path) -> float | None:
+    import os
+    try:
+        return os.path.getmtime(path) if path else None
+    except OSError:
+        return None
+
+
 _ENGINES: dict = {}
+
+
+# --- one bake, start to end --------------------------------------------------------------------
+
+class BakeJob:
+    """One bake of a wolf, in three parts that both the synchronous and the modal operator use:
+    creating the job validates the scene and the model, `step()` advances the rollout, `finish()`
+    writes the action. Nothing in the scene changes before `finish()`, so a job abandoned midway
+    (Esc) leaves the scene exactly as it was."""
+
+    def __init__(self, context, wolf):
+        from .core.rollout import synthesize_steps
+        check_wolf(wolf)
+        timeline = path_spec(wolf).timeline()
+        self.engine, self.notice = engine_for(context)
+        settings = wolf.mann
+        self.wolf, self.scene = wolf, context.scene
+        self.wolf_name = wolf.name
+        self.duration = timeline.duration
+        self.fraction = 0.0
+        self.motion = None
+        self._steps = synthesize_steps(self.engine, [timeline], fps=scene_fps(context.scene),
+                                       control=settings.control, correction=settings.correction)
+
+    @property
+    def done(self) -> bool:
+        return self.motion is not None
+
+    def step(self) -> bool:
+        """Run the next chunk of network frames; True once the whole rollout is done."""
+        if self.motion is None:
+            try:
+                self.fraction = next(self._steps)
+            except StopIteration as finished:
+                self.motion, self.fraction, self._steps = finished.value[0], 1.0, None
+        return self.motion is not None
+
+    def run(self) -> None:
+        while not self.step():
+            pass
+
+    def finish(self) -> str:
+        """Write the baked action and the scene's frame range; returns the message for the user."""
+        if self.motion is None:
+            raise RuntimeError("BakeJob.finish() before the rollout is done")
+        try:
+            wolf, scene = self.wolf, self.scene
+            frame_start = wolf.mann.frame_start
+        except ReferenceError:  # the wolf or scene was deleted while a modal bake ran
+            raise BakeError(f"'{self.wolf_name}' was deleted during the bake; nothing was baked.") from None
+        write_action(wolf, self.motion, frame_start)
+        scene.frame_start = frame_start
+        scene.frame_end = frame_start + self.motion.frames - 1
+        return f"Baked {self.motion.frames} frames ({self.duration:.1f} s) on '{wolf.name}'."
 

@@ -12,6 +12,13 @@ from . import bake, rig
 from .core.errors import MannError
 
 
+def sentence(exc: MannError) -> str:
+    """The error's one sentence for a report, starting with a capital letter (core messages may
+    start with a file's description: "path file '...' has ...")."""
+    text = str(exc).strip()
+    return text[:1].upper() + text[1:]
+
+
 def active_wolf(context):
     """The active wolf: the active armature, or the wolf whose path holds the active empty."""
     obj = context.active_object
@@ -76,50 +83,42 @@ class MANN_OT_bake(bpy.types.Operator):
     bl_label = "Bake Wolf"
     bl_options = {"REGISTER", "UNDO"}
 
-    _steps = None
+    _job = None
     _timer = None
 
-    def _prepare(self, context):
-        wolf = active_wolf(context)
-        bake.check_wolf(wolf)
-        timeline = bake.path_spec(wolf).timeline()
-        engine, notice = bake.engine_for(context)
-        if notice:
-            self.report({"WARNING"}, notice)
-        from .core.rollout import synthesize_steps
-        s = wolf.mann
-        self._wolf = wolf
-        self._duration = timeline.duration
-        self._steps = synthesize_steps(engine, [timeline], fps=bake.scene_fps(context.scene), control=s.control,
-                                       correction=s.correction)
+    def _start(self, context) -> bool:
+        try:
+            self._job = bake.BakeJob(context, active_wolf(context))
+        except MannError as exc:
+            self.report({"ERROR"}, sentence(exc))
+            return False
+        if self._job.notice:
+            self.report({"WARNING"}, self._job.notice)
+        return True
 
-    def _finish(self, context, motions):
-        wolf = self._wolf
-        bake.write_action(wolf, motions[0], wolf.mann.frame_start)
-        scene = context.scene
-        scene.frame_start = wolf.mann.frame_start
-        scene.frame_end = wolf.mann.frame_start + motions[0].frames - 1
-        self.report({"INFO"}, f"Baked {motions[0].frames} frames ({self._duration:.1f} s) on '{wolf.name}'.")
+    def _finish(self) -> set:
+        job, self._job = self._job, None
+        try:
+            self.report({"INFO"}, job.finish())
+        except MannError as exc:
+            self.report({"ERROR"}, sentence(exc))
+            return {"CANCELLED"}
+        return {"FINISHED"}
 
     def execute(self, context):
-        try:
-            self._prepare(context)
-            while True:
-                next(self._steps)
-        except StopIteration as done:
-            self._finish(context, done.value)
-            return {"FINISHED"}
-        except MannError as exc:
-            self.report({"ERROR"}, str(exc))
+        if not self._start(context):
             return {"CANCELLED"}
+        try:
+            self._job.run()
+        except MannError as exc:
+            self.report({"ERROR"}, sentence(exc))
+            return {"CANCELLED"}
+        return self._finish()
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
             return self.execute(context)
-        try:
-            self._prepare(context)
-        except MannError as exc:
-            self.report({"ERROR"}, str(exc))
+        if not self._start(context):
             return {"CANCELLED"}
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.0, window=context.window)
@@ -130,22 +129,23 @@ class MANN_OT_bake(bpy.types.Operator):
     def modal(self, context, event):
         if event.type == "ESC":
             self._end(context)
+            self._job = None  # nothing was written yet: the scene is as it was
             self.report({"INFO"}, "Bake cancelled; nothing was changed.")
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         try:
-            fraction = next(self._steps)
-        except StopIteration as done:
-            self._end(context)
-            self._finish(context, done.value)
-            return {"FINISHED"}
+            done = self._job.step()
         except MannError as exc:
             self._end(context)
-            self.report({"ERROR"}, str(exc))
+            self.report({"ERROR"}, sentence(exc))
             return {"CANCELLED"}
+        if done:
+            self._end(context)
+            return self._finish()
+        fraction = self._job.fraction
         context.window_manager.progress_update(int(100 * fraction))
-        context.workspace.status_text_set(f"Baking '{self._wolf.name}': {100 * fraction:.0f}%  (Esc to cancel)")
+        context.workspace.status_text_set(f"Baking '{self._job.wolf_name}': {100 * fraction:.0f}%  (Esc to cancel)")
         return {"RUNNING_MODAL"}
 
     def _end(self, context):
@@ -153,7 +153,6 @@ class MANN_OT_bake(bpy.types.Operator):
         wm.event_timer_remove(self._timer)
         wm.progress_end()
         context.workspace.status_text_set(None)
-        self._steps = None
 
 
 class MANN_OT_clear_bake(bpy.types.Operator):
@@ -260,7 +259,7 @@ class MANN_OT_export_path(bpy.types.Operator):
                 raise bake.BakeError("Select a wolf first.")
             write_path(bpy.path.abspath(self.filepath), bake.path_spec(wolf))
         except MannError as exc:
-            self.report({"ERROR"}, str(exc))
+            self.report({"ERROR"}, sentence(exc))
             return {"CANCELLED"}
         return {"FINISHED"}
 
@@ -285,7 +284,7 @@ class MANN_OT_import_path(bpy.types.Operator):
                 raise bake.BakeError("Select a wolf first.")
             spec = read_path(bpy.path.abspath(self.filepath))
         except MannError as exc:
-            self.report({"ERROR"}, str(exc))
+            self.report({"ERROR"}, sentence(exc))
             return {"CANCELLED"}
         for old in bake.control_points(wolf):
             bpy.data.objects.remove(old)

@@ -57,6 +57,7 @@ def _rebuild(scene) -> None:
     _state["last"] = time.monotonic()
 
 
+@bpy.app.handlers.persistent  # keep updating after the user opens another .blend
 def _on_depsgraph(scene, depsgraph=None) -> None:
     _state["dirty"] = True
 

@@ -52,7 +52,8 @@ class MANN_PG_wolf(bpy.types.PropertyGroup):
                            description="How strongly the path steers the wolf (tau)")
     correction: FloatProperty(name="Correction", default=0.6, min=0.0, max=1.0, subtype="FACTOR",
                               description="How strongly the network's own prediction shapes its future path (rho)")
-    frame_start: IntProperty(name="Frame Start", default=1, description="Scene frame where the bake begins")
+    frame_start: IntProperty(name="Frame Start", default=1, min=0,  # the scene's frame range starts at 0 or later
+                             description="Scene frame where the bake begins")
     post_process: BoolProperty(name="Post-processing", default=True,
                                description="Lock paws in contact and follow the ground (when available)")
     ground: PointerProperty(name="Ground", type=bpy.types.Object,
@@ -63,11 +64,17 @@ class MANN_PG_wolf(bpy.types.PropertyGroup):
 
 
 def _engine_items(self, context):
-    from .core.engine import onnxruntime_available
-    ort = "onnxruntime" if onnxruntime_available() else "onnxruntime (not installed)"
-    return [("AUTO", "Automatic", "onnxruntime when it can be imported, else numpy"),
-            ("ONNXRUNTIME", ort, "Fast inference with the bundled onnxruntime"),
-            ("NUMPY", "numpy (fallback)", "Slower pure-numpy inference; the same motion")]
+    # Blender keeps only pointers to these strings: the list must outlive the call (bpy.props docs).
+    if not _ENGINE_ITEMS:
+        from .core.engine import onnxruntime_available
+        ort = "onnxruntime" if onnxruntime_available() else "onnxruntime (not installed)"
+        _ENGINE_ITEMS.extend([("AUTO", "Automatic", "onnxruntime when it can be imported, else numpy"),
+                              ("ONNXRUNTIME", ort, "Fast inference with the bundled onnxruntime"),
+                              ("NUMPY", "numpy (fallback)", "Slower pure-numpy inference; the same motion")])
+    return _ENGINE_ITEMS
+
+
+_ENGINE_ITEMS: list = []
 
 
 class MANN_AP_preferences(bpy.types.AddonPreferences):
