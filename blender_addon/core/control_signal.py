@@ -28,16 +28,16 @@ DEFAULT_CONTROL = 0.6     # tau: how strongly the authored path steers the futur
 DEFAULT_CORRECTION = 0.6  # rho: how strongly the network's own prediction replaces the future
 STYLE_BLEND = 0.95        # styles follow the authored timeline almost at once
 FUTURE = slice(BUFFER_ROOT + 1, BUFFER_POINTS)
-_STATIC = [STYLE_INDEX[s] for s in STATIC_STYLES]
+_STATIC_MASK = np.isin(np.arange(NUM_STYLES), [STYLE_INDEX[s] for s in STATIC_STYLES]).astype(np.float64)
 
 
 def style_gate(styles: np.ndarray) -> np.ndarray:
     """How much the character may travel: 1 while moving, toward 0 when idle or
     performing a static style (sit, stand, lie, eat, hydrate). The bases are
     clamped so a style sum a little above 1 can never produce NaN."""
-    idle = np.clip(1.0 - styles[..., STYLE_INDEX["idle"]], 0.0, 1.0)
-    static = np.clip(1.0 - styles[..., _STATIC].sum(-1), 0.0, 1.0)
-    return np.minimum(idle ** 0.25, static ** 0.5)
+    not_idle = np.clip(1.0 - styles[..., STYLE_INDEX["idle"]], 0.0, 1.0)
+    not_static = np.clip(1.0 - styles @ _STATIC_MASK, 0.0, 1.0)
+    return np.minimum(np.sqrt(np.sqrt(not_idle)), np.sqrt(not_static))
 
 
 def normalise_styles(styles: np.ndarray) -> np.ndarray:
@@ -51,23 +51,34 @@ def normalise_styles(styles: np.ndarray) -> np.ndarray:
 
 # --- root frames on the ground --------------------------------------------------------------
 
+# The helpers fill preallocated arrays rather than np.stack: they run several times per
+# 60 Hz frame, where numpy's per-call overhead is most of the cost.
+
+def frame_matrix(facing: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) M with `v @ M` = v in the frame of `facing` and `v @ M^T` back in the world."""
+    fx, fz = facing[..., 0], facing[..., 1]
+    m = np.empty(facing.shape[:-1] + (2, 2))
+    m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1] = fz, fx, -fx, fz
+    return m
+
+
 def to_local(v: np.ndarray, facing: np.ndarray) -> np.ndarray:
     """World ground vectors (..., 2) into the frame of `facing` (..., 2); broadcasts."""
-    fx, fz = facing[..., 0], facing[..., 1]
-    return np.stack([v[..., 0] * fz - v[..., 1] * fx, v[..., 0] * fx + v[..., 1] * fz], axis=-1)
+    return (v[..., None, :] @ frame_matrix(facing))[..., 0, :]
 
 
 def to_world(v: np.ndarray, facing: np.ndarray) -> np.ndarray:
     """Inverse of `to_local`."""
-    fx, fz = facing[..., 0], facing[..., 1]
-    return np.stack([v[..., 0] * fz + v[..., 1] * fx, -v[..., 0] * fx + v[..., 1] * fz], axis=-1)
+    return (v[..., None, :] @ np.swapaxes(frame_matrix(facing), -1, -2))[..., 0, :]
 
 
 def turn(facing: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rotate ground directions by `angle` radians about up (positive turns +Z toward +X)."""
     c, s = np.cos(angle), np.sin(angle)
     fx, fz = facing[..., 0], facing[..., 1]
-    return np.stack([c * fx + s * fz, -s * fx + c * fz], axis=-1)
+    out = np.empty(np.broadcast_shapes(fx.shape, np.shape(c)) + (2,))
+    out[..., 0], out[..., 1] = c * fx + s * fz, c * fz - s * fx
+    return out
 
 
 def yaw_between(start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -77,28 +88,35 @@ def yaw_between(start: np.ndarray, end: np.ndarray) -> np.ndarray:
 
 
 def root_matrix(facing: np.ndarray) -> np.ndarray:
-    """3D rotation (..., 3, 3) of a root frame facing `facing` (x, z)."""
+    """3D rotation (..., 3, 3) of a root frame facing `facing` (x, z): columns left, up, forward."""
     fx, fz = facing[..., 0], facing[..., 1]
-    zero, one = np.zeros_like(fx), np.ones_like(fx)
-    left = np.stack([fz, zero, -fx], -1)
-    up = np.stack([zero, one, zero], -1)
-    forward = np.stack([fx, zero, fz], -1)
-    return np.stack([left, up, forward], axis=-1)
+    r = np.zeros(facing.shape[:-1] + (3, 3))
+    r[..., 0, 0], r[..., 2, 0], r[..., 1, 1], r[..., 0, 2], r[..., 2, 2] = fz, -fx, 1.0, fx, fz
+    return r
 
 
 def ground3(xz: np.ndarray, height: float | np.ndarray = 0.0) -> np.ndarray:
     """Lift ground (x, z) points to 3D network points at `height`."""
-    return np.stack([xz[..., 0], np.broadcast_to(height, xz[..., 0].shape), xz[..., 1]], axis=-1)
+    out = np.empty(xz.shape[:-1] + (3,))
+    out[..., 0], out[..., 1], out[..., 2] = xz[..., 0], height, xz[..., 1]
+    return out
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    """Unit ground directions; a zero vector stays zero rather than becoming NaN."""
+    return v / np.maximum(np.sqrt(np.einsum("...i,...i->...", v, v))[..., None], 1e-9)
 
 
 # --- the authored signal ----------------------------------------------------------------------
 
+# Packed ground vectors: track[..., 0, :] position, [..., 1, :] facing, [..., 2, :] velocity.
+POS, DIR, VEL = 0, 1, 2
+
+
 @dataclass
 class AuthoredSignal:
     """Timelines sampled at 60 Hz in the network ground frame, padded to a common length L."""
-    pos: np.ndarray      # (B, L, 2)
-    dir: np.ndarray      # (B, L, 2)
-    vel: np.ndarray      # (B, L, 2)
+    track: np.ndarray    # (B, L, 3, 2) position, unit direction, velocity
     speed: np.ndarray    # (B, L)
     styles: np.ndarray   # (B, L, 9)
     height: np.ndarray   # (B, L) Blender z of the path
@@ -112,17 +130,17 @@ class AuthoredSignal:
         for timeline in timelines:
             # Past the end the timeline clamps (open) or wraps (cyclic) by itself.
             s = timeline.sample(np.arange(length) / FPS)
-            parts.append((axes.ground_to_network(s.position[:, :2]), axes.ground_to_network(s.direction[:, :2]),
-                          axes.ground_to_network(s.velocity[:, :2]), s.speed, normalise_styles(s.styles),
-                          s.position[:, 2]))
-        pos, dirs, vel, speed, styles, height = (np.stack(a) for a in zip(*parts))
-        return cls(pos, normalize(dirs, fallback=(0.0, 1.0)), vel, speed, styles, height, frames)
+            track = np.stack([axes.ground_to_network(s.position[:, :2]),
+                              normalize(axes.ground_to_network(s.direction[:, :2]), fallback=(0.0, 1.0)),
+                              axes.ground_to_network(s.velocity[:, :2])], axis=1)
+            parts.append((track, s.speed, normalise_styles(s.styles), s.position[:, 2]))
+        track, speed, styles, height = (np.stack(a) for a in zip(*parts))
+        return cls(track, speed, styles, height, frames)
 
     def window(self, frame: int) -> "AuthoredSignal":
-        """The authored points for buffer indices 60..110 at reference frame `frame`."""
-        idx = frame + np.arange(BUFFER_POINTS - BUFFER_ROOT)
-        return AuthoredSignal(self.pos[:, idx], self.dir[:, idx], self.vel[:, idx], self.speed[:, idx],
-                              self.styles[:, idx], self.height[:, idx], self.frames)
+        """The authored points for buffer indices 60..110 at reference frame `frame` (views)."""
+        w = slice(frame, frame + BUFFER_POINTS - BUFFER_ROOT)
+        return AuthoredSignal(self.track[:, w], self.speed[:, w], self.styles[:, w], self.height[:, w], self.frames)
 
 
 # --- the trajectory buffer --------------------------------------------------------------------
@@ -132,104 +150,107 @@ class TrajectoryBuffer:
 
     def __init__(self, authored: AuthoredSignal):
         start = authored.window(0)
-        b = start.pos.shape[0]
-        self.pos = np.repeat(start.pos[:, :1], BUFFER_POINTS, axis=1).copy()
-        self.dir = np.repeat(start.dir[:, :1], BUFFER_POINTS, axis=1).copy()
-        self.vel = np.zeros((b, BUFFER_POINTS, 2))
+        b = start.track.shape[0]
+        # The past stands still at the first point; the future starts as the authored future.
+        self.track = np.repeat(start.track[:, :1], BUFFER_POINTS, axis=1)
+        self.track[:, :, VEL] = 0.0
+        self.track[:, BUFFER_ROOT + 1:] = start.track[:, 1:]
         self.speed = np.zeros((b, BUFFER_POINTS))
-        self.styles = np.repeat(start.styles[:, :1], BUFFER_POINTS, axis=1).copy()
-        # The future starts as the authored future; the past as standing at the first point.
-        self.pos[:, BUFFER_ROOT:] = start.pos
-        self.dir[:, FUTURE] = start.dir[:, 1:]
-        self.vel[:, FUTURE] = start.vel[:, 1:]
         self.speed[:, BUFFER_ROOT:] = start.speed
+        self.styles = np.repeat(start.styles[:, :1], BUFFER_POINTS, axis=1)
         self.styles[:, BUFFER_ROOT:] = start.styles
-        self.pos[:, BUFFER_ROOT] = start.pos[:, 0]
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self.track[:, :, POS]
+
+    @property
+    def dir(self) -> np.ndarray:
+        return self.track[:, :, DIR]
+
+    @property
+    def vel(self) -> np.ndarray:
+        return self.track[:, :, VEL]
 
     @property
     def root_pos(self) -> np.ndarray:
-        return self.pos[:, BUFFER_ROOT]
+        return self.track[:, BUFFER_ROOT, POS]
 
     @property
     def root_dir(self) -> np.ndarray:
-        return self.dir[:, BUFFER_ROOT]
+        return self.track[:, BUFFER_ROOT, DIR]
 
     def gate(self) -> np.ndarray:
         return style_gate(self.styles[:, BUFFER_ROOT])
 
     def blend_toward(self, authored: AuthoredSignal, control: float) -> None:
         """Pull the future toward the authored window (points 60..110) of this frame."""
-        w = (control * self.gate())[:, None, None]
-        self.pos[:, FUTURE] += w * (authored.pos[:, 1:] - self.pos[:, FUTURE])
-        self.dir[:, FUTURE] = normalize(self.dir[:, FUTURE] + w * (authored.dir[:, 1:] - self.dir[:, FUTURE]),
-                                        fallback=(0.0, 1.0))
-        self.vel[:, FUTURE] += w * (authored.vel[:, 1:] - self.vel[:, FUTURE])
-        self.speed[:, BUFFER_ROOT:] += w[..., 0] * (authored.speed - self.speed[:, BUFFER_ROOT:])
-        self.styles[:, BUFFER_ROOT:] = normalise_styles(
-            self.styles[:, BUFFER_ROOT:] + STYLE_BLEND * (authored.styles - self.styles[:, BUFFER_ROOT:]))
+        w = control * self.gate()
+        future = self.track[:, FUTURE]
+        future += w[:, None, None, None] * (authored.track[:, 1:] - future)
+        future[:, :, DIR] = _unit(future[:, :, DIR])
+        self.speed[:, BUFFER_ROOT:] += w[:, None] * (authored.speed - self.speed[:, BUFFER_ROOT:])
+        styles = self.styles[:, BUFFER_ROOT:]
+        self.styles[:, BUFFER_ROOT:] = normalise_styles(styles + STYLE_BLEND * (authored.styles - styles))
 
     def network_samples(self) -> Trajectory:
         """The 12 network samples relative to the current root (arrays (B, 12, ...))."""
-        idx = SAMPLE_BUFFER_INDICES
-        facing = self.root_dir[:, None]
-        return Trajectory(pos=to_local(self.pos[:, idx] - self.root_pos[:, None], facing),
-                          dir=to_local(self.dir[:, idx], facing),
-                          vel=to_local(self.vel[:, idx], facing),
-                          speed=self.speed[:, idx], styles=self.styles[:, idx])
+        samples = self.track[:, SAMPLE_BUFFER_INDICES]
+        samples[:, :, POS] -= self.root_pos[:, None]
+        local = samples @ frame_matrix(self.root_dir)[:, None]
+        return Trajectory(pos=local[:, :, POS], dir=local[:, :, DIR], vel=local[:, :, VEL],
+                          speed=self.speed[:, SAMPLE_BUFFER_INDICES], styles=self.styles[:, SAMPLE_BUFFER_INDICES])
 
-    def advance(self, root_motion: np.ndarray, predicted: Trajectory, correction: float) -> None:
+    def advance(self, root_motion: np.ndarray, predicted: np.ndarray, correction: float) -> None:
         """Apply one network step.
 
         root_motion: (B, 3) dx, dyaw, dz per second in the current root frame.
-        predicted: the network's 6 samples (the new root, +1/6 .. +5/6 s) in the new root frame.
+        predicted: (B, 6, 3, 2) the network's 6 samples (the new root, +1/6 .. +5/6 s; position,
+        direction, velocity) in the new root frame: the output's trajectory block as it is.
         """
         gate = self.gate()
         # Shift the past by one frame; point 59 receives the current root.
-        for a in (self.pos, self.dir, self.vel, self.speed, self.styles):
-            a[:, :BUFFER_ROOT] = a[:, 1:BUFFER_ROOT + 1]
+        self.track[:, :BUFFER_ROOT] = self.track[:, 1:BUFFER_ROOT + 1]
+        self.speed[:, :BUFFER_ROOT] = self.speed[:, 1:BUFFER_ROOT + 1]
+        self.styles[:, :BUFFER_ROOT] = self.styles[:, 1:BUFFER_ROOT + 1]
 
         step = gate[:, None] * root_motion / FPS
-        old_facing = self.root_dir
-        delta = to_world(step[:, [0, 2]], old_facing)
-        new_facing = normalize(turn(old_facing, step[:, 1]), fallback=(0.0, 1.0))
-        self.pos[:, BUFFER_ROOT] += delta
-        self.dir[:, BUFFER_ROOT] = new_facing
-        self.vel[:, BUFFER_ROOT] = delta * FPS
+        move = step[:, None, [0, 2]]
+        root = self.track[:, BUFFER_ROOT]
+        delta = (move @ np.swapaxes(frame_matrix(root[:, DIR]), -1, -2))[:, 0]
+        new_facing = _unit(turn(root[:, DIR], step[:, 1]))
+        to_new_world = np.swapaxes(frame_matrix(new_facing), -1, -2)
+        root[:, POS] += delta
+        root[:, DIR] = new_facing
+        root[:, VEL] = delta * FPS
 
         # The future moves and turns with the root.
-        future_delta = to_world(step[:, [0, 2]], new_facing)
-        self.pos[:, FUTURE] += future_delta[:, None]
-        self.dir[:, FUTURE] = turn(self.dir[:, FUTURE], step[:, 1:2])
-        self.vel[:, FUTURE] += future_delta[:, None] * FPS
+        future = self.track[:, FUTURE]
+        future_delta = (move @ to_new_world)[:, 0]
+        future[:, :, POS] += future_delta[:, None]
+        future[:, :, DIR] = turn(future[:, :, DIR], step[:, 1:2])
+        future[:, :, VEL] += future_delta[:, None] * FPS
 
         # Correct the future toward the network's prediction, interpolating its 6 samples.
-        pred_pos, pred_dir, pred_vel = _interpolate_samples(predicted)
-        facing = new_facing[:, None]
-        pred_pos = to_world(pred_pos, facing) + self.root_pos[:, None]
-        pred_dir = to_world(pred_dir, facing)
-        pred_vel = to_world(pred_vel, facing)
-        pred_pos = 0.5 * (self.pos[:, FUTURE] + pred_vel / FPS) + 0.5 * pred_pos
-        w = (correction * gate)[:, None, None]
-        self.pos[:, FUTURE] += w * (pred_pos - self.pos[:, FUTURE])
-        self.dir[:, FUTURE] = normalize(self.dir[:, FUTURE] + w * (pred_dir - self.dir[:, FUTURE]),
-                                        fallback=(0.0, 1.0))
-        self.vel[:, FUTURE] += w * (pred_vel - self.vel[:, FUTURE])
+        samples = predicted.copy()
+        samples[:, :, DIR] = _unit(samples[:, :, DIR])
+        pred = np.einsum("js,bskd->bjkd", _FUTURE_WEIGHTS, samples) @ to_new_world[:, None]
+        pred[:, :, DIR] = _unit(pred[:, :, DIR])
+        pred[:, :, POS] = 0.5 * (future[:, :, POS] + pred[:, :, VEL] / FPS) + 0.5 * (pred[:, :, POS] + root[:, None, POS])
+        future += (correction * gate)[:, None, None, None] * (pred - future)
+        future[:, :, DIR] = _unit(future[:, :, DIR])
 
 
-def _future_weights() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _future_weights() -> np.ndarray:
+    """(50, 6): buffer points 61..110 as linear blends of the 6 predicted samples."""
     j = np.arange(BUFFER_ROOT + 1, BUFFER_POINTS)
     a = j // SAMPLE_STRIDE - BUFFER_ROOT // SAMPLE_STRIDE
     b = np.minimum(a + (j % SAMPLE_STRIDE > 0), NUM_FUTURE_SAMPLES - 1)
     f = (j % SAMPLE_STRIDE) / SAMPLE_STRIDE
-    return a, b, f[:, None]
+    weights = np.zeros((len(j), NUM_FUTURE_SAMPLES))
+    np.add.at(weights, (np.arange(len(j)), a), 1 - f)
+    np.add.at(weights, (np.arange(len(j)), b), f)
+    return weights
 
 
-_FUTURE_A, _FUTURE_B, _FUTURE_F = _future_weights()
-
-
-def _interpolate_samples(predicted: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Buffer points 61..110 from the 6 predicted samples (linear in between)."""
-    def lerp(v):
-        return (1 - _FUTURE_F) * v[:, _FUTURE_A] + _FUTURE_F * v[:, _FUTURE_B]
-    return (lerp(predicted.pos), normalize(lerp(normalize(predicted.dir, fallback=(0.0, 1.0))), fallback=(0.0, 1.0)),
-            lerp(predicted.vel))
+_FUTURE_WEIGHTS = _future_weights()

@@ -15,7 +15,7 @@ import numpy as np
 from . import axes, skeleton
 from .control_signal import (DEFAULT_CONTROL, DEFAULT_CORRECTION, AuthoredSignal, TrajectoryBuffer,
                              ground3, root_matrix)
-from .features import BUFFER_ROOT, FPS, BoneState, decode_output, encode_input
+from .features import BUFFER_ROOT, FPS, OUTPUT, BoneState, encode_input
 from .rotations import make_continuous, matrix_from_axes, matrix_from_quat, normalize, quat_from_matrix, slerp
 
 
@@ -80,24 +80,23 @@ def _rollout(engine, timelines, control: float, correction: float, report_every:
     buffer = TrajectoryBuffer(authored)
     n, frames = len(timelines), int(authored.frames.max())
 
-    # Start standing at the first point, facing along the path.
+    # Start standing at the first point, facing along the path. The bone state is one
+    # array (B, 27, 4, 3): position, forward, up, velocity per bone, as in the features.
     stand_pos, stand_rot = skeleton.standing_pose()
-    start = root_matrix(buffer.root_dir)
-    origin = ground3(buffer.root_pos)
-    world_rot = start[:, None] @ stand_rot
-    bones = BoneState(pos=stand_pos @ np.swapaxes(start, -1, -2) + origin[:, None],
-                      fwd=world_rot[..., :, 2], up=world_rot[..., :, 1], vel=np.zeros((n, skeleton.NUM_BONES, 3)))
+    start = root_matrix(buffer.root_dir)[:, None]
+    bones = np.zeros((n, skeleton.NUM_BONES, 4, 3))
+    bones[:, :, 0] = stand_pos @ np.swapaxes(start, -1, -2)[:, 0] + ground3(buffer.root_pos)[:, None]
+    world_rot = start @ stand_rot
+    bones[:, :, 1], bones[:, :, 2] = world_rot[..., :, 2], world_rot[..., :, 1]
 
     rec_root = np.empty((n, frames, 2))
     rec_facing = np.empty((n, frames, 2))
-    rec_pos = np.empty((n, frames, skeleton.NUM_BONES, 3))
-    rec_fwd = np.empty_like(rec_pos)
-    rec_up = np.empty_like(rec_pos)
+    rec_bones = np.empty((n, frames, skeleton.NUM_BONES, 3, 3))
     rec_contacts = np.zeros((n, frames, len(skeleton.CONTACT_SITES)))
 
     def record(k: int) -> None:
         rec_root[:, k], rec_facing[:, k] = buffer.root_pos, buffer.root_dir
-        rec_pos[:, k], rec_fwd[:, k], rec_up[:, k] = bones.pos, bones.fwd, bones.up
+        rec_bones[:, k] = bones[:, :, :3]
 
     record(0)
     rec_contacts[:, 0] = 1.0  # standing on all fours
@@ -105,27 +104,26 @@ def _rollout(engine, timelines, control: float, correction: float, report_every:
         buffer.blend_toward(authored.window(k), control)
 
         # Bones go in relative to the previous root, trajectory relative to the current one.
-        prev = root_matrix(buffer.dir[:, BUFFER_ROOT - 1])
-        prev_origin = ground3(buffer.pos[:, BUFFER_ROOT - 1])[:, None]
+        local = bones.copy()
+        local[:, :, 0] -= ground3(buffer.pos[:, BUFFER_ROOT - 1])[:, None]
+        local = local @ root_matrix(buffer.dir[:, BUFFER_ROOT - 1])[:, None]
         x = encode_input(buffer.network_samples(),
-                         BoneState(pos=(bones.pos - prev_origin) @ prev, fwd=bones.fwd @ prev,
-                                   up=bones.up @ prev, vel=bones.vel @ prev))
-        out = decode_output(engine.run(x).astype(np.float64))
+                         BoneState(pos=local[:, :, 0], fwd=local[:, :, 1], up=local[:, :, 2], vel=local[:, :, 3]))
+        y = engine.run(x).astype(np.float64)
 
-        current = root_matrix(buffer.root_dir)
-        current_t = np.swapaxes(current, -1, -2)
+        to_world = np.swapaxes(root_matrix(buffer.root_dir), -1, -2)[:, None]
         origin = ground3(buffer.root_pos)[:, None]
-        buffer.advance(out.root, out.traj, correction)
+        buffer.advance(y[:, OUTPUT.root], y[:, OUTPUT.traj].reshape(n, -1, 3, 2), correction)
 
         # Pose: predicted relative to the root before this step; positions smoothed
         # against their velocity-integrated previous values.
-        target = out.bones.pos @ current_t + origin
-        bones.vel = out.bones.vel @ current_t
-        bones.pos = 0.5 * (bones.pos + bones.vel / FPS) + 0.5 * target
-        bones.fwd = normalize(out.bones.fwd) @ current_t
-        bones.up = normalize(out.bones.up, fallback=(0.0, 1.0, 0.0)) @ current_t
+        predicted = y[:, OUTPUT.bones].reshape(n, skeleton.NUM_BONES, 4, 3)
+        predicted[:, :, 1:3] /= np.maximum(np.linalg.norm(predicted[:, :, 1:3], axis=-1, keepdims=True), 1e-9)
+        predicted = predicted @ to_world
+        predicted[:, :, 0] = 0.5 * (bones[:, :, 0] + predicted[:, :, 3] / FPS) + 0.5 * (predicted[:, :, 0] + origin)
+        bones = predicted
         record(k + 1)
-        rec_contacts[:, k + 1] = contact_smoothstep(out.contacts)
+        rec_contacts[:, k + 1] = contact_smoothstep(y[:, OUTPUT.contacts])
         if (k + 1) % report_every == 0:
             yield (k + 1) / frames
 
@@ -133,9 +131,10 @@ def _rollout(engine, timelines, control: float, correction: float, report_every:
     for b in range(n):
         f = int(authored.frames[b])
         height = authored.height[b, :f]
-        positions = rec_pos[b, :f].copy()
+        positions = rec_bones[b, :f, :, 0].copy()
         positions[..., 1] += height[:, None]  # flat-ground network, lifted onto the path's height
-        positions, rotations = skeleton.conform(positions, matrix_from_axes(rec_fwd[b, :f], rec_up[b, :f]))
+        positions, rotations = skeleton.conform(positions, matrix_from_axes(rec_bones[b, :f, :, 1],
+                                                                            rec_bones[b, :f, :, 2]))
         motions.append(_NetworkMotion(duration=timelines[b].duration, times=np.arange(f) / FPS, root_position=ground3(rec_root[b, :f], height),
                                       root_facing=rec_facing[b, :f], positions=positions, rotations=rotations,
                                       contacts=rec_contacts[b, :f]))
