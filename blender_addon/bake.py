@@ -92,6 +92,10 @@ def pose_channels(wolf, motion) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _channelbag(action, slot):
+    """Where the action's F-curves and groups live: the slot's channelbag (Blender 4.4+),
+    or the action itself (legacy actions of Blender 4.2 and 4.3, slot None)."""
+    if slot is None:
+        return action
     try:
         from bpy_extras.anim_utils import action_ensure_channelbag_for_slot
     except ImportError:  # Blender 4.4: no helper yet
@@ -120,7 +124,7 @@ def write_action(wolf, motion, frame_start: int):
     frames = frame_start + np.arange(motion.frames, dtype=np.float64)
 
     action = bpy.data.actions.new(f"{ACTION_PREFIX} {wolf.name}")
-    slot = action.slots.new(id_type="OBJECT", name=wolf.name)
+    slot = action.slots.new(id_type="OBJECT", name=wolf.name) if hasattr(action, "slots") else None
     channelbag = _channelbag(action, slot)
     for j, name in enumerate(skeleton.BONE_NAMES):
         group = channelbag.groups.new(name)
@@ -141,7 +145,8 @@ def write_action(wolf, motion, frame_start: int):
     animation = wolf.animation_data or wolf.animation_data_create()
     previous = wolf.mann.baked_action
     animation.action = action
-    animation.action_slot = slot
+    if slot is not None:
+        animation.action_slot = slot
     wolf.mann.baked_action = action
     if previous is not None and previous != action and previous.users == 0:
         bpy.data.actions.remove(previous)
@@ -194,6 +199,19 @@ def _mtime(path) -> float | None:
 
 _ENGINES: dict = {}
 
+FALLBACK_NOTICE = ("onnxruntime could not be loaded, so bakes use the slower numpy engine; "
+                   "the motion is the same.")
+if "_FALLBACK_TOLD" not in globals():  # survives importlib.reload: tell the user once per session
+    _FALLBACK_TOLD: list = []
+
+
+def fallback_notice(engine, engine_preference: str) -> str | None:
+    """The one-time notice that the numpy fallback runs (None if it was asked for, or told)."""
+    if engine.backend != "numpy" or engine_preference == "NUMPY" or _FALLBACK_TOLD:
+        return None
+    _FALLBACK_TOLD.append(True)
+    return FALLBACK_NOTICE
+
 
 # --- one bake, start to end --------------------------------------------------------------------
 
@@ -207,7 +225,10 @@ class BakeJob:
         from .core.rollout import synthesize_steps
         check_wolf(wolf)
         timeline = path_spec(wolf).timeline()
+        from .properties import preferences
         self.engine, self.notice = engine_for(context)
+        prefs = preferences(context)
+        self.fallback_notice = fallback_notice(self.engine, prefs.engine if prefs else "AUTO")
         settings = wolf.mann
         self.wolf, self.scene = wolf, context.scene
         self.wolf_name = wolf.name

@@ -92,8 +92,9 @@ class MANN_OT_bake(bpy.types.Operator):
         except MannError as exc:
             self.report({"ERROR"}, sentence(exc))
             return False
-        if self._job.notice:
-            self.report({"WARNING"}, self._job.notice)
+        for notice in (self._job.notice, self._job.fallback_notice):
+            if notice:
+                self.report({"WARNING"}, notice)
         return True
 
     def _finish(self) -> set:

@@ -33,6 +33,34 @@ POINTS = ((0.0, 0.0, 0.0), (0.0, -2.0, 0.0), (1.2, -3.6, 0.0))
 
 # --------------------------------------------------------------------------- parent side
 
+def load_build_module():
+    """build_addon.py as a module (it lives at the repository root, not in a package)."""
+    import importlib.util
+    if "build_addon" in sys.modules:
+        return sys.modules["build_addon"]
+    spec = importlib.util.spec_from_file_location("build_addon", BUILD_SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["build_addon"] = module  # dataclasses look their module up while the file runs
+    spec.loader.exec_module(module)
+    return module
+
+
+def folder_state(folder: Path) -> dict:
+    """Every file under `folder` (hidden ones too) with its size and modification time."""
+    if not folder.exists():
+        return {}
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def no_network_env() -> dict:
+    """An environment in which pip has no configuration and only an index that refuses connections."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PIP_")}
+    env.update(PIP_CONFIG_FILE=os.devnull, PIP_INDEX_URL="http://127.0.0.1:9/simple/", PIP_RETRIES="0",
+               PIP_TIMEOUT="5")
+    return env
+
+
 def run_build(*args, env=None, timeout=900) -> subprocess.CompletedProcess:
     """build_addon.py with this Python, output captured."""
     return subprocess.run([sys.executable, str(BUILD_SCRIPT), *map(str, args)], cwd=REPO, env=env,
@@ -51,22 +79,53 @@ def site_without_onnxruntime(folder: Path) -> Path:
     return folder
 
 
+def child_command(request_file: Path) -> list[str]:
+    """How to start the child: this Python with -S (the bpy module), or, when the tests run inside
+    a Blender binary, that binary in background mode (its Python never sees the test environment)."""
+    script = str(Path(__file__).resolve())
+    binary = ""
+    if "bpy" in sys.modules:
+        binary = sys.modules["bpy"].app.binary_path
+    if binary:
+        return [binary, "-b", "--factory-startup", "--python-exit-code", "1", "--python", script,
+                "--", str(request_file)]
+    return [sys.executable, "-S", script, str(request_file)]
+
+
 def run_in_blender(request: dict, work: Path, timeout=600) -> tuple[dict, subprocess.CompletedProcess]:
-    """Run the child side with `request`; returns its JSON result and the finished process."""
+    """Run the child side with `request` in a fresh Blender user folder under `work`; returns its
+    JSON result and the finished process (whose stdout holds Blender's printed reports)."""
     work.mkdir(parents=True, exist_ok=True)
     request = {**request, "site": str(site_without_onnxruntime(work / "site")),
                "result": str(work / "result.json")}
-    (work / "request.json").write_text(json.dumps(request))
+    request_file = work / "request.json"
+    request_file.write_text(json.dumps(request))
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
     env["BLENDER_USER_RESOURCES"] = str(work / "blender-user")
     env["OPENBLAS_NUM_THREADS"] = "1"  # a small machine: one BLAS thread is faster and polite
-    proc = subprocess.run([sys.executable, "-S", str(Path(__file__).resolve()), str(work / "request.json")],
-                          cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(child_command(request_file), cwd=work, env=env, capture_output=True, text=True,
+                          timeout=timeout)
     result_file = work / "result.json"
     if proc.returncode != 0 or not result_file.exists():
         raise AssertionError(f"the Blender child failed (exit {proc.returncode}):\n"
                              f"--- stdout\n{proc.stdout[-4000:]}\n--- stderr\n{proc.stderr[-6000:]}")
-    return json.loads(result_file.read_text()), proc
+    result = json.loads(result_file.read_text())
+    result["reports"] = bake_reports(proc.stdout)
+    return result, proc
+
+
+BAKE_MARK = "=== mann bake "
+
+
+def bake_reports(stdout: str) -> list[list[str]]:
+    """Blender's printed operator reports ("Warning: ...", "Info: ..."), one list per bake."""
+    bakes = []
+    for line in stdout.splitlines():
+        if line.startswith(BAKE_MARK):
+            bakes.append([])
+        elif bakes and line.split(":", 1)[0] in ("Info", "Warning", "Error"):
+            bakes[-1].append(line.strip())
+    return bakes
 
 
 # --------------------------------------------------------------------------- child side
@@ -80,9 +139,21 @@ class _HideModules:
         return None
 
 
+def _flush() -> None:
+    """Flush Python's and C's stdout, so Blender's printed reports stay in order with ours."""
+    sys.stdout.flush()
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
 def _child(request_path: str) -> None:
     request = json.loads(Path(request_path).read_text())
-    sys.path.append(request["site"])
+    inside_blender_binary = "bpy" in sys.modules
+    if not inside_blender_binary:
+        sys.path.append(request["site"])  # the test environment without onnxruntime
     import importlib.util
     result = {"onnxruntime_in_test_env": importlib.util.find_spec("onnxruntime") is not None}
     if request.get("hide_onnxruntime"):
@@ -114,12 +185,14 @@ def _child(request_path: str) -> None:
     wolf = bpy.context.active_object
     for location in request.get("points", POINTS):
         assert bpy.ops.mann.add_control_point(location=location) == {"FINISHED"}
-    reports = []
-    for _ in range(int(request.get("bakes", 1))):
+    result["bakes"] = []
+    for i in range(int(request.get("bakes", 1))):
         bpy.context.view_layer.objects.active = wolf
-        result["bake"] = sorted(bpy.ops.mann.bake())
-        reports.append(_last_reports())
-    result["reports"] = reports
+        _flush()
+        print(f"{BAKE_MARK}{i + 1}")
+        _flush()
+        result["bakes"].append(sorted(bpy.ops.mann.bake()))
+        _flush()
 
     ort = sys.modules.get("onnxruntime")
     result["onnxruntime_file"] = getattr(ort, "__file__", None)
@@ -150,21 +223,12 @@ def _child(request_path: str) -> None:
     _write(request, result)
 
 
-def _last_reports() -> list[str]:
-    """The reports the last operator added to the window manager (empty if none are kept)."""
-    import bpy
-    wm = bpy.context.window_manager
-    try:
-        return [f"{r.type}: {r.message}" for r in getattr(wm, "reports", [])]
-    except Exception:  # noqa: BLE001  (no report list in this build)
-        return []
-
-
 def _write(request: dict, result: dict) -> None:
     Path(request["result"]).write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":
-    _child(sys.argv[1])
-    sys.stdout.flush()
-    os._exit(0)  # skip bpy's atexit teardown: nothing to save, and it is slow
+    _child(sys.argv[sys.argv.index("--") + 1] if "--" in sys.argv else sys.argv[1])
+    _flush()
+    if "bpy" not in sys.modules or not sys.modules["bpy"].app.binary_path:
+        os._exit(0)  # the bpy module: skip its atexit teardown (nothing to save, and it is slow)
