@@ -27,6 +27,7 @@ from .rotations import normalize
 DEFAULT_CONTROL = 0.6     # tau: how strongly the authored path steers the future trajectory
 DEFAULT_CORRECTION = 0.6  # rho: how strongly the network's own prediction replaces the future
 STYLE_BLEND = 0.95        # styles follow the authored timeline almost at once
+TRAVEL_SPEED = 0.5        # m/s: authored travel at least this fast is never gated by style
 FUTURE = slice(BUFFER_ROOT + 1, BUFFER_POINTS)
 _STATIC_MASK = np.isin(np.arange(NUM_STYLES), [STYLE_INDEX[s] for s in STATIC_STYLES]).astype(np.float64)
 
@@ -159,6 +160,7 @@ class TrajectoryBuffer:
         self.speed[:, BUFFER_ROOT:] = start.speed
         self.styles = np.repeat(start.styles[:, :1], BUFFER_POINTS, axis=1)
         self.styles[:, BUFFER_ROOT:] = start.styles
+        self._travel = np.zeros(b)
 
     @property
     def pos(self) -> np.ndarray:
@@ -181,10 +183,14 @@ class TrajectoryBuffer:
         return self.track[:, BUFFER_ROOT, DIR]
 
     def gate(self) -> np.ndarray:
-        return style_gate(self.styles[:, BUFFER_ROOT])
+        """How far the root may travel this frame: the style gate, relaxed while the authored
+        path itself travels, so a wolf walking into a sit still arrives before it sits."""
+        return np.maximum(style_gate(self.styles[:, BUFFER_ROOT]), self._travel)
 
     def blend_toward(self, authored: AuthoredSignal, control: float) -> None:
         """Pull the future toward the authored window (points 60..110) of this frame."""
+        speed = np.sqrt(np.einsum("bi,bi->b", authored.track[:, 0, VEL], authored.track[:, 0, VEL]))
+        self._travel = np.clip(speed / TRAVEL_SPEED, 0.0, 1.0)
         w = control * self.gate()
         future = self.track[:, FUTURE]
         future += w[:, None, None, None] * (authored.track[:, 1:] - future)
