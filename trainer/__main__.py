@@ -61,6 +61,8 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--bvh", required=True, help="folder of BVH clips to score")
     ev.add_argument("--json", required=True, help="where to write the scores")
     ev.add_argument("--labels", default="data/labels", help="folder of per-clip label files")
+    ev.add_argument("--synthetic", action="store_true",
+                    help="also score the IK styles (sneak, eat, hydrate) and mirror images, as in training")
 
     rep = sub.add_parser("reproduce", help="prepare, train, export and evaluate the shipped model in one go")
     rep.add_argument("--bvh", default=None, help="folder of BVH clips (default: $MANN_MOCAP_DIR)")
@@ -105,7 +107,8 @@ def _evaluate(args, extra) -> None:
     from .bvh import list_bvh
     from .dataset import build_dataset
     from .evaluate import evaluate
-    data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=False, ik_styles=False, progress=False)
+    data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=args.synthetic,
+                         ik_styles=args.synthetic, progress=False)
     scores = evaluate(args.model, data.X, data.Y, data.styles)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(scores, indent=2))
