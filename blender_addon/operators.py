@@ -31,6 +31,26 @@ def active_wolf(context):
     return None
 
 
+def require_wolf(context):
+    """The active wolf with its path collection, else a BakeError for the report."""
+    wolf = active_wolf(context)
+    if wolf is None or wolf.mann.path is None:
+        raise bake.BakeError("Select a wolf first (add one with Add > MANN Wolf).")
+    return wolf
+
+
+def reports_errors(execute):
+    """Turn a MannError raised by an operator's execute() into one ERROR report."""
+    def wrapped(self, context):
+        try:
+            return execute(self, context)
+        except MannError as exc:
+            self.report({"ERROR"}, sentence(exc))
+            return {"CANCELLED"}
+    wrapped.__doc__ = execute.__doc__
+    return wrapped
+
+
 class MANN_OT_add_wolf(bpy.types.Operator):
     """Add a wolf armature (the 27-bone MANN dog) at the 3D cursor"""
     bl_idname = "mann.add_wolf"
@@ -56,11 +76,9 @@ class MANN_OT_add_control_point(bpy.types.Operator):
     def invoke(self, context, event):
         return self.execute(context)
 
+    @reports_errors
     def execute(self, context):
-        wolf = active_wolf(context)
-        if wolf is None or wolf.mann.path is None:
-            self.report({"ERROR"}, "Select a wolf first (add one with Add > MANN Wolf).")
-            return {"CANCELLED"}
+        wolf = require_wolf(context)
         location = self.location if self.properties.is_property_set("location") else context.scene.cursor.location
         if not np.all(np.isfinite(tuple(location))):
             self.report({"ERROR"}, "The control point's location must be finite numbers.")
@@ -162,11 +180,9 @@ class MANN_OT_clear_bake(bpy.types.Operator):
     bl_label = "Clear Bake"
     bl_options = {"REGISTER", "UNDO"}
 
+    @reports_errors
     def execute(self, context):
-        wolf = active_wolf(context)
-        if wolf is None:
-            self.report({"ERROR"}, "Select a wolf first.")
-            return {"CANCELLED"}
+        wolf = require_wolf(context)
         if not bake.clear_action(wolf):
             self.report({"INFO"}, f"'{wolf.name}' has no baked action.")
             return {"CANCELLED"}
@@ -225,11 +241,9 @@ class MANN_OT_snap_to_ground(bpy.types.Operator):
     bl_label = "Snap Points to Ground"
     bl_options = {"REGISTER", "UNDO"}
 
+    @reports_errors
     def execute(self, context):
-        wolf = active_wolf(context)
-        if wolf is None:
-            self.report({"ERROR"}, "Select a wolf first.")
-            return {"CANCELLED"}
+        wolf = require_wolf(context)
         points = bake.control_points(wolf)
         chosen = [p for p in points if p.select_get()] or points
         ground = wolf.mann.ground
@@ -252,16 +266,10 @@ class MANN_OT_export_path(bpy.types.Operator):
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
+    @reports_errors
     def execute(self, context):
         from .core.io import write_path
-        wolf = active_wolf(context)
-        try:
-            if wolf is None:
-                raise bake.BakeError("Select a wolf first.")
-            write_path(bpy.path.abspath(self.filepath), bake.path_spec(wolf))
-        except MannError as exc:
-            self.report({"ERROR"}, sentence(exc))
-            return {"CANCELLED"}
+        write_path(bpy.path.abspath(self.filepath), bake.path_spec(require_wolf(context)))
         return {"FINISHED"}
 
 
@@ -277,16 +285,11 @@ class MANN_OT_import_path(bpy.types.Operator):
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
+    @reports_errors
     def execute(self, context):
         from .core.io import read_path
-        wolf = active_wolf(context)
-        try:
-            if wolf is None or wolf.mann.path is None:
-                raise bake.BakeError("Select a wolf first.")
-            spec = read_path(bpy.path.abspath(self.filepath))
-        except MannError as exc:
-            self.report({"ERROR"}, sentence(exc))
-            return {"CANCELLED"}
+        wolf = require_wolf(context)
+        spec = read_path(bpy.path.abspath(self.filepath))
         for old in bake.control_points(wolf):
             bpy.data.objects.remove(old)
         for i, position in enumerate(spec.positions):

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from .rotations import axis_angle_matrix, matrix_from_quat, normalize, quat_from_matrix, slerp
-from .skeleton import BONE_INDEX, CONTACT_SITES, NUM_BONES, PARENTS, ROOT, local_from_world
+from .skeleton import BONE_INDEX, CONTACT_SITES, NUM_BONES, PARENTS, ROOT, forward_kinematics, local_from_world
 
 _EPS = 1e-9
 _TINY = 1e-300  # divides safely; axes of zero turns come out zero, hence identity rotations
@@ -130,21 +130,6 @@ def bone_offsets(positions: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     offsets = _matvec(np.swapaxes(rotations[..., parent, :, :], -1, -2), positions - positions[..., parent, :])
     offsets[..., ROOT, :] = 0.0
     return offsets
-
-
-def forward_kinematics(root_position: np.ndarray, local_rotations: np.ndarray,
-                       offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`skeleton.forward_kinematics` with per-frame offsets (..., 27, 3)."""
-    rotations = np.empty_like(local_rotations)
-    positions = np.empty(local_rotations.shape[:-2] + (3,))
-    for j, p in enumerate(PARENTS):
-        if p < 0:
-            rotations[..., j, :, :] = local_rotations[..., j, :, :]
-            positions[..., j, :] = root_position
-        else:
-            rotations[..., j, :, :] = rotations[..., p, :, :] @ local_rotations[..., j, :, :]
-            positions[..., j, :] = positions[..., p, :] + _matvec(rotations[..., p, :, :], offsets[..., j, :])
-    return positions, rotations
 
 
 def blend(positions: np.ndarray, rotations: np.ndarray, target_positions: np.ndarray,

@@ -105,9 +105,11 @@ STANDING_EULER_ZXY = {
 STANDING_HIPS_HEIGHT = 0.47  # metres, median over the standing frames
 
 
-def forward_kinematics(root_position: np.ndarray, local_rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def forward_kinematics(root_position: np.ndarray, local_rotations: np.ndarray,
+                       offsets: np.ndarray = OFFSETS) -> tuple[np.ndarray, np.ndarray]:
     """World positions (..., 27, 3) and rotations (..., 27, 3, 3) from the hips' world
-    position (..., 3) and every joint's rotation relative to its parent (..., 27, 3, 3)."""
+    position (..., 3) and every joint's rotation relative to its parent (..., 27, 3, 3).
+    `offsets` are the skeleton's by default; per-frame offsets (..., 27, 3) also work."""
     local_rotations = np.asarray(local_rotations, dtype=np.float64)
     rotations = np.empty_like(local_rotations)
     positions = np.empty(local_rotations.shape[:-2] + (3,))
@@ -117,7 +119,8 @@ def forward_kinematics(root_position: np.ndarray, local_rotations: np.ndarray) -
             positions[..., j, :] = root_position
         else:
             rotations[..., j, :, :] = rotations[..., p, :, :] @ local_rotations[..., j, :, :]
-            positions[..., j, :] = positions[..., p, :] + rotations[..., p, :, :] @ OFFSETS[j]
+            positions[..., j, :] = positions[..., p, :] + np.einsum("...ab,...b->...a", rotations[..., p, :, :],
+                                                                      offsets[..., j, :])
     return positions, rotations
 
 
