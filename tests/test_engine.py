@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from blender_addon.core import engine as engine_module
 from blender_addon.core.engine import load_engine, onnxruntime_available
 from blender_addon.core.errors import ModelError
-from blender_addon.core.features import GATING_INDICES, INPUT_DIM, OUTPUT_DIM, SAMPLE_OFFSETS
+from blender_addon.core.features import GATING_INDICES, INPUT_DIM, OUTPUT_DIM, SAMPLE_OFFSETS, carry_forward_matrix
 from blender_addon.core.mann_model import (STAND_IN_TRAINED_ON, MannWeights, random_mann_weights,
                                            read_mann_weights, standard_metadata, validate_metadata,
                                            write_mann_onnx)
@@ -47,6 +47,7 @@ def loud_weights(seed: int, experts: int = 4, hidden: int = 64) -> MannWeights:
         changes[f"expert{l}_b"] = rng.normal(0, 0.3, biases.shape).astype(np.float32)
     for l in range(3):
         changes[f"gate{l}_b"] = rng.normal(0, 0.3, getattr(w, f"gate{l}_b").shape).astype(np.float32)
+    changes["carry_w"] = carry_forward_matrix()  # the skip of a model that learns the change
     return dataclasses.replace(w, **changes)
 
 
@@ -78,7 +79,7 @@ def per_sample_mann(w: MannWeights, x: np.ndarray) -> np.ndarray:
             h = blended_w @ h + blended_b
             if l < 2:
                 h = elu(h)
-        rows.append(h * w.y_std + w.y_mean)
+        rows.append(h * w.y_std + w.y_mean + row @ w.carry_w)
     return np.array(rows)
 
 

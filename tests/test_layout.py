@@ -141,3 +141,15 @@ def test_quaternions_round_trip_and_stay_continuous():
     assert np.allclose(np.abs(np.sum(mid * q, -1)), 1.0)
     m = matrix_from_axes(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]))  # degenerate: up parallel
     assert np.isfinite(m).all() and np.linalg.det(m) == pytest.approx(1.0)
+
+
+def test_carry_forward_copies_the_pose_future_trajectory_and_root_velocity():
+    rng = np.random.default_rng(5)
+    traj, bones = _random_input(rng, batch=(2,))
+    carried = features.decode_output(features.encode_input(traj, bones) @ features.carry_forward_matrix())
+    np.testing.assert_allclose(carried.bones.pos, bones.pos, rtol=1e-6)
+    np.testing.assert_allclose(carried.bones.vel, bones.vel, rtol=1e-6)
+    np.testing.assert_allclose(carried.traj.pos, traj.pos[:, 6:], rtol=1e-6)
+    np.testing.assert_allclose(carried.traj.dir, traj.dir[:, 6:], rtol=1e-6)
+    np.testing.assert_allclose(carried.root[:, [0, 2]], traj.vel[:, 6], rtol=1e-6)
+    assert np.all(carried.root[:, 1] == 0) and np.all(carried.contacts == 0)

@@ -14,7 +14,7 @@ torch = pytest.importorskip("torch")
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
 from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,  # noqa: E402
-                                         STYLE_NAMES, TRAJ_IN_WIDTH)
+                                         STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
 from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
@@ -160,10 +160,13 @@ def test_split_is_by_clip_and_statistics_come_from_training_rows(trained, datase
     assert len(val_groups) == 2 and summary["validation_rows"] == 200 and summary["train_rows"] == 400
     data = Dataset.load(dataset)
     train_rows = ~np.isin(data.group_names[data.group], val_groups)
-    expected = normalisation(data.X[train_rows], data.Y[train_rows])
+    # The network learns the change from the carried-forward input, normalised over the training rows.
+    carry = carry_forward_matrix()
+    expected = normalisation(data.X[train_rows], data.Y[train_rows] - data.X[train_rows] @ carry)
     model = model_from_checkpoint(ckpt)
     for name, value in expected.items():
-        np.testing.assert_allclose(getattr(model, name).numpy(), value, rtol=1e-6)
+        np.testing.assert_allclose(getattr(model, name).numpy(), value, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(model.carry_w.numpy(), carry)
     assert not np.allclose(model.x_mean.numpy(), data.X.mean(axis=0), rtol=1e-4)
 
 

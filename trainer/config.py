@@ -44,6 +44,9 @@ class TrainConfig:
     gating_hidden: int = GATING_HIDDEN   # fixed by the model file format
     dropout: float = 0.3                 # the thesis's keep_prob 0.7
     dropout_inputs: bool = True          # the thesis also drops network and gating inputs
+    # Learn the change from the input carried forward (pose, future trajectory, root
+    # velocity: features.carry_forward_matrix) instead of the raw next frame.
+    carry_forward: bool = True
     # optimisation
     epochs: int = 150                    # = 10 + 20 + 40 + 80: ends at the bottom of the 4th cosine cycle
     batch_size: int = 32                 # global: split across DDP processes

@@ -19,25 +19,21 @@ import os
 import numpy as np
 
 from blender_addon.core.engine import load_engine
-from blender_addon.core.features import (INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
-                                         STYLE_NAMES, BoneState, Output, Trajectory, decode_input, encode_output)
+from blender_addon.core.features import (INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
+                                         carry_forward_matrix, decode_input)
 from blender_addon.core.skeleton import CONTACT_INDICES
 from .config import MIN_STD
-from .dataset import DatasetError
+from .dataset import CONTACT_HEIGHT, DatasetError
 
-CONTACT_HEIGHT = 0.025  # m: a paw site this close to the ground counts as in contact
 
 
 def baseline_prediction(X: np.ndarray) -> np.ndarray:
     """The carry-forward prediction (N, 367) for raw inputs X (N, 516)."""
-    traj, bones = decode_input(np.asarray(X, np.float32))
-    future = slice(ROOT_SAMPLE, None)
-    root_vel = traj.vel[:, ROOT_SAMPLE]
-    root = np.stack([root_vel[:, 0], np.zeros(len(X), np.float32), root_vel[:, 1]], axis=1)
-    contacts = (bones.pos[:, CONTACT_INDICES, 1] < CONTACT_HEIGHT).astype(np.float32)
-    return encode_output(Output(traj=Trajectory(traj.pos[:, future], traj.dir[:, future], traj.vel[:, future]),
-                                bones=BoneState(bones.pos, bones.fwd, bones.up, bones.vel),
-                                root=root, contacts=contacts))
+    X = np.asarray(X, np.float32)
+    prediction = X @ carry_forward_matrix()
+    _, bones = decode_input(X)
+    prediction[:, OUTPUT.contacts] = bones.pos[:, CONTACT_INDICES, 1] < CONTACT_HEIGHT
+    return prediction
 
 
 def _scores(err_model: np.ndarray, err_base: np.ndarray) -> dict:

@@ -6,8 +6,9 @@ Parameters and buffers carry the names of the model file's initializers
 and the normalisation x_mean, x_std, y_mean, y_std. So the state dict *is* the
 model file, and `to_mann_weights` / `from_mann_weights` are plain copies.
 
-`forward` maps normalised inputs to normalised outputs (what is trained);
-`forward_raw` wraps it in the normalisation, as the exported graph does.
+`forward` maps normalised inputs to normalised outputs (what is trained: with
+`carry_w` set, the change from the carried-forward input); `forward_raw` wraps it
+in the normalisation and adds `x @ carry_w`, as the exported graph does.
 """
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ class MANN(nn.Module):
         for name, size in zip(STATISTICS, (INPUT_DIM, INPUT_DIM, OUTPUT_DIM, OUTPUT_DIM)):
             self.register_buffer(name, torch.zeros(size) if name.endswith("mean") else torch.ones(size))
         self.register_buffer("gating_indices", torch.as_tensor(GATING_INDICES, dtype=torch.long))
+        # A fixed skip added to the raw output (features.carry_forward_matrix when the network
+        # learns only the change from the carried-forward input; zero otherwise).
+        self.register_buffer("carry_w", torch.zeros(INPUT_DIM, OUTPUT_DIM))
         for l in range(NUM_LAYERS):
             g_in, g_out = self.gate_dims[l:l + 2]
             m_in, m_out = self.main_dims[l:l + 2]
@@ -57,6 +61,10 @@ class MANN(nn.Module):
                 p.copy_(torch.rand(p.shape, generator=gen) * (2 * bound) - bound)
             getattr(self, f"gate{l}_b").zero_()
             getattr(self, f"expert{l}_b").zero_()
+
+    @torch.no_grad()
+    def set_carry_forward(self, matrix) -> None:
+        self.carry_w.copy_(torch.as_tensor(np.asarray(matrix), dtype=torch.float32))
 
     @torch.no_grad()
     def set_normalisation(self, x_mean, x_std, y_mean, y_std) -> None:
@@ -93,7 +101,7 @@ class MANN(nn.Module):
 
     def forward_raw(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 516) raw inputs -> (N, 367) raw outputs: the exported graph's function."""
-        return self(self.normalise(x)) * self.y_std + self.y_mean
+        return self(self.normalise(x)) * self.y_std + self.y_mean + x @ self.carry_w
 
 
 def unwrap(model: nn.Module) -> MANN:

@@ -30,7 +30,7 @@ import torch.distributed as torch_dist
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from blender_addon.core.features import INPUT_DIM, NUM_STYLES, OUTPUT_DIM, STYLE_NAMES
+from blender_addon.core.features import INPUT_DIM, NUM_STYLES, OUTPUT_DIM, STYLE_NAMES, carry_forward_matrix
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError
 from .model import MANN
@@ -284,8 +284,11 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training split has {len(train_rows)} rows, fewer than one batch of "
                            f"{config.batch_size}; lower batch_size.")
 
-    stats = normalisation(data.X[train_rows], data.Y[train_rows])
+    carry = carry_forward_matrix() if config.carry_forward else np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32)
+    targets = data.Y - data.X @ carry  # what the network learns: the change from the carried-forward input
+    stats = normalisation(data.X[train_rows], targets[train_rows])
     model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs, seed=config.seed)
+    model.set_carry_forward(carry)
     model.set_normalisation(**stats)
     model.to(device)
     optimiser, scheduler = make_optimiser(model, config, batches)
@@ -305,10 +308,10 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         values /= std
         return torch.from_numpy(values).to(device)
     x_train, x_val = (normalised(data.X, rows, stats["x_mean"], stats["x_std"]) for rows in (train_rows, val_rows))
-    y_train, y_val = (normalised(data.Y, rows, stats["y_mean"], stats["y_std"]) for rows in (train_rows, val_rows))
+    y_train, y_val = (normalised(targets, rows, stats["y_mean"], stats["y_std"]) for rows in (train_rows, val_rows))
     val_style = torch.from_numpy(data.styles[val_rows].argmax(axis=1)).to(device)
     dataset_info = {"rows": data.rows, "groups": data.group_names.tolist()}
-    del data  # the raw arrays are no longer needed
+    del data, targets  # the raw arrays are no longer needed
 
     if is_main:
         out.mkdir(parents=True, exist_ok=True)

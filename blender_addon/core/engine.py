@@ -133,7 +133,7 @@ class NumpyEngine(Engine):
             h += blend @ biases
             if layer < 2:
                 h = _elu(h)
-        return h * w.y_std + w.y_mean
+        return h * w.y_std + w.y_mean + x @ w.carry_w
 
 
 def load_engine(path: str | os.PathLike, threads: int = 1, backend: str = "auto") -> Engine:

@@ -154,6 +154,28 @@ def decode_output(y: np.ndarray) -> Output:
                   root=y[..., OUTPUT.root], contacts=y[..., OUTPUT.contacts])
 
 
+def _carry_forward_pairs() -> tuple[np.ndarray, np.ndarray]:
+    """(input index, output index) pairs of the carry-forward prediction."""
+    pairs = []
+    for s in range(NUM_FUTURE_SAMPLES):  # the future trajectory: input samples 6..11 as output samples 0..5
+        pairs += [((ROOT_SAMPLE + s) * TRAJ_IN_WIDTH + f, s * TRAJ_OUT_WIDTH + f) for f in range(TRAJ_OUT_WIDTH)]
+    pairs += [(INPUT.bones.start + k, OUTPUT.bones.start + k) for k in range(NUM_BONES * BONE_WIDTH)]  # the pose
+    root_vel = ROOT_SAMPLE * TRAJ_IN_WIDTH + 4  # the root's velocity (x, z) as its motion; no turn
+    pairs += [(root_vel, OUTPUT.root.start), (root_vel + 1, OUTPUT.root.start + 2)]
+    inputs, outputs = zip(*pairs)
+    return np.array(inputs), np.array(outputs)
+
+
+def carry_forward_matrix() -> np.ndarray:
+    """(516, 367) float32 C with `x @ C` = the no-learning prediction that carries the input's
+    pose, future trajectory and root velocity over to the next frame (contacts, not linear
+    in the input, stay 0). Models add it to their output and learn only the change."""
+    inputs, outputs = _carry_forward_pairs()
+    matrix = np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32)
+    matrix[inputs, outputs] = 1.0
+    return matrix
+
+
 def input_names() -> list[str]:
     """Human-readable name of every input column (for plots, statistics and debugging)."""
     names = [f"traj{k}.{f}" for k in range(NUM_SAMPLES)

@@ -65,6 +65,9 @@ class MannWeights:
     expert2_w: np.ndarray  # (H, E * 367)
     expert2_b: np.ndarray  # (E, 367)
     gating_indices: np.ndarray = field(default_factory=lambda: GATING_INDICES.copy())  # (22,) int64
+    # (516, 367): a fixed linear skip added to the output (features.carry_forward_matrix for a
+    # model that learns the change from the carried-forward input; zero for none).
+    carry_w: np.ndarray = field(default_factory=lambda: np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32))
 
     @property
     def experts(self) -> int:
@@ -96,7 +99,7 @@ class MannWeights:
                 "expert0_w": (INPUT_DIM, e * h), "expert0_b": (e, h),
                 "expert1_w": (h, e * h), "expert1_b": (e, h),
                 "expert2_w": (h, e * OUTPUT_DIM), "expert2_b": (e, OUTPUT_DIM),
-                "gating_indices": (len(GATING_INDICES),)}
+                "gating_indices": (len(GATING_INDICES),), "carry_w": (INPUT_DIM, OUTPUT_DIM)}
 
     def shape_problem(self) -> str | None:
         """The first array whose shape does not fit the others, as a phrase, or None."""
@@ -258,7 +261,9 @@ def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]
             nodes.append(Node("Elu", [h], [f"layer{l}_out"], f"layer{l}_elu", {"alpha": 1.0}))
             h = f"layer{l}_out"
     nodes += [Node("Mul", [h, "y_std"], ["y_scaled"], "denormalise_mul"),
-              Node("Add", ["y_scaled", "y_mean"], ["y"], "denormalise_add")]
+              Node("Add", ["y_scaled", "y_mean"], ["y_change"], "denormalise_add"),
+              Node("MatMul", ["x", "carry_w"], ["y_carried"], "carry_forward"),
+              Node("Add", ["y_change", "y_carried"], ["y"], "add_carried")]
     arrays = {name: np.asarray(v, np.int64 if name == "gating_indices" else np.float32)
               for name, v in weights.arrays().items()}
     return nodes, {**arrays, **constants}
@@ -306,8 +311,8 @@ def mann_weights_from_initializers(initializers: dict[str, np.ndarray], metadata
                                    path: str | os.PathLike) -> MannWeights:
     """Collect a model file's initializers into MannWeights, checking that they fit together."""
     model = _display_name(path)
-    names = [f.name for f in fields(MannWeights)]
-    for name in names:
+    names = [f.name for f in fields(MannWeights) if f.name in initializers or f.name != "carry_w"]
+    for name in names:  # files written before carry_w existed have no skip: it defaults to zero
         if name not in initializers:
             raise ModelError(f"Model '{model}' lacks the weight '{name}', so it is not a MANN of this add-on.")
     arrays = {n: initializers[n].astype(np.int64 if n == "gating_indices" else np.float32, copy=False)
