@@ -63,9 +63,9 @@ def dataset(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, dataset):
-    """A tiny model trained for 3 epochs: (out dir, summary)."""
+    """A tiny model trained for 3 epochs, learning the change from the carried-forward input: (out dir, summary)."""
     out = tmp_path_factory.mktemp("run")
-    return out, train(tiny_config(), dataset, out, resume=False)
+    return out, train(tiny_config(carry_forward=True), dataset, out, resume=False)
 
 
 def expressive_weights(seed=3, experts=3, hidden=48) -> MannWeights:

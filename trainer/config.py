@@ -45,8 +45,10 @@ class TrainConfig:
     dropout: float = 0.3                 # the thesis's keep_prob 0.7
     dropout_inputs: bool = True          # the thesis also drops network and gating inputs
     # Learn the change from the input carried forward (pose, future trajectory, root
-    # velocity: features.carry_forward_matrix) instead of the raw next frame.
-    carry_forward: bool = True
+    # velocity: features.carry_forward_matrix) instead of the raw next frame. Off by
+    # default: it beats the carry-forward baseline one step ahead (nMSE 0.049 vs 0.071
+    # after one epoch) but the rollout drifts away within seconds (tried 2026-12-12).
+    carry_forward: bool = False
     # optimisation
     epochs: int = 150                    # = 10 + 20 + 40 + 80: ends at the bottom of the 4th cosine cycle
     batch_size: int = 32                 # global: split across DDP processes

@@ -71,6 +71,10 @@ class MANN(nn.Module):
         for name, value in zip(STATISTICS, (x_mean, x_std, y_mean, y_std)):
             getattr(self, name).copy_(torch.as_tensor(np.asarray(value), dtype=torch.float32))
 
+    def load_checkpoint_state(self, state: dict) -> None:
+        """load_state_dict, accepting checkpoints written before `carry_w` existed (no skip)."""
+        self.load_state_dict({"carry_w": torch.zeros_like(self.carry_w), **state})
+
     def _drop(self, h: torch.Tensor, is_input: bool) -> torch.Tensor:
         p = self.dropout if (self.dropout_inputs or not is_input) else 0.0
         return F.dropout(h, p, self.training) if p > 0 else h

@@ -150,7 +150,7 @@ def model_from_checkpoint(ckpt: dict, name: str = "checkpoint") -> MANN:
         raise CheckpointError(f"Checkpoint '{name}' has unusable settings: {exc}") from None
     model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs)
     try:
-        model.load_state_dict(ckpt["model"])
+        model.load_checkpoint_state(ckpt["model"])
     except (RuntimeError, KeyError, TypeError) as exc:
         first = str(exc).strip().splitlines()
         detail = next((l.strip() for l in first[1:] if l.strip()), first[0] if first else "")[:160]
@@ -294,7 +294,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     optimiser, scheduler = make_optimiser(model, config, batches)
     metrics, best, start = [], {"epoch": 0, "loss": math.inf}, 0
     if ckpt:
-        model.load_state_dict(ckpt["model"])
+        model.load_checkpoint_state(ckpt["model"])
         optimiser.load_state_dict(ckpt["optimizer"])  # moves its state to the parameters' device
         scheduler.load_state_dict(ckpt["scheduler"])
         metrics, best, start = list(ckpt["metrics"]), dict(ckpt["best"]), ckpt["epoch"]
