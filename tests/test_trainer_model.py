@@ -381,3 +381,11 @@ def test_schedule_restarts_at_10_30_70_and_weight_decay_is_really_applied():
     assert max(lr_at[9.99], lr_at[29.99], lr_at[149.99]) < 1e-6
     plain, _ = make_optimiser(model, TrainConfig(weight_decay_normalised=False), 100)
     assert plain.param_groups[0]["weight_decay"] == 2.5e-3
+
+
+def test_input_noise_moves_the_carried_target_with_it(tmp_path, dataset):
+    """With the skip fed the same noisy input, a model trained on noise still lowers its loss."""
+    summary = train(tiny_config(carry_forward=True, input_noise=0.2, epochs=2), dataset, tmp_path / "noisy",
+                    resume=False)
+    metrics = load_checkpoint(tmp_path / "noisy" / "last.pt")["metrics"]
+    assert metrics[-1]["train_loss"] < metrics[0]["train_loss"] and math.isfinite(summary["val_loss"])

@@ -49,6 +49,10 @@ class TrainConfig:
     # default: it beats the carry-forward baseline one step ahead (nMSE 0.049 vs 0.071
     # after one epoch) but the rollout drifts away within seconds (tried 2026-12-12).
     carry_forward: bool = False
+    # Gaussian noise (in units of each input's std) added to the training inputs, skip
+    # included: a model that carries its input forward then learns to pull a drifted
+    # state back instead of copying it, as its own rollouts never see clean inputs.
+    input_noise: float = 0.0
     # optimisation
     epochs: int = 150                    # = 10 + 20 + 40 + 80: ends at the bottom of the 4th cosine cycle
     batch_size: int = 32                 # global: split across DDP processes
@@ -83,6 +87,7 @@ class TrainConfig:
         need(self.gating_hidden == GATING_HIDDEN,
              f"gating_hidden must be {GATING_HIDDEN}, as the model file format fixes it, not {self.gating_hidden}.")
         need(0 <= self.dropout < 1, f"dropout must be in [0, 1), not {self.dropout}.")
+        need(self.input_noise >= 0, f"input_noise must not be negative, not {self.input_noise}.")
         need(self.epochs >= 1, f"epochs must be at least 1, not {self.epochs}.")
         need(self.batch_size >= 1, f"batch_size must be at least 1, not {self.batch_size}.")
         need(self.learning_rate > 0, f"learning_rate must be positive, not {self.learning_rate}.")

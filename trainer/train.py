@@ -310,6 +310,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     x_train, x_val = (normalised(data.X, rows, stats["x_mean"], stats["x_std"]) for rows in (train_rows, val_rows))
     y_train, y_val = (normalised(targets, rows, stats["y_mean"], stats["y_std"]) for rows in (train_rows, val_rows))
     val_style = torch.from_numpy(data.styles[val_rows].argmax(axis=1)).to(device)
+    # How normalised input noise moves the normalised target through the carry-forward skip.
+    noise_to_target = torch.from_numpy(stats["x_std"][:, None] * carry / stats["y_std"][None, :]).to(device)
     dataset_info = {"rows": data.rows, "groups": data.group_names.tolist()}
     del data, targets  # the raw arrays are no longer needed
 
@@ -335,7 +337,11 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         began = time.perf_counter()
         for b in range(batches):
             rows = order[b]
-            loss = F.mse_loss(net(x_train[rows]), y_train[rows])
+            x, y = x_train[rows], y_train[rows]
+            if config.input_noise > 0:
+                noise = config.input_noise * torch.randn_like(x)
+                x, y = x + noise, y - noise @ noise_to_target
+            loss = F.mse_loss(net(x), y)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
