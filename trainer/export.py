@@ -56,6 +56,10 @@ def export(checkpoint: str | os.PathLike, out_path: str | os.PathLike, trained_o
                      "mann.train_samples": str(ckpt.get("split", {}).get("train_rows", ""))})
 
     out = os.fspath(out_path)
+    try:
+        os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    except OSError as exc:
+        raise ExportError(f"Cannot create the folder for '{out}' ({exc.strerror}).") from None
     temp = os.path.join(os.path.dirname(out) or ".", f".{os.path.basename(out)}.{os.getpid()}.checking.onnx")
     x = check_inputs(model, dataset, samples, seed)
     try:
