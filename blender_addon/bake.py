@@ -63,6 +63,37 @@ def scene_fps(scene) -> float:
     return scene.render.fps / scene.render.fps_base
 
 
+def ground_height_function(context, ground):
+    """The wolf's ground object as a height function h(x, y) -> z on numpy arrays (world
+    coordinates; NaN where nothing of it lies under a point), or None without a mesh object.
+    The evaluated mesh (modifiers applied) is put into a BVH tree once, in world space."""
+    if ground is None or ground.type != "MESH":
+        return None
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+    evaluated = ground.evaluated_get(context.evaluated_depsgraph_get())
+    mesh = evaluated.to_mesh()
+    try:
+        matrix = evaluated.matrix_world
+        vertices = [matrix @ v.co for v in mesh.vertices]
+        tree = BVHTree.FromPolygons(vertices, [tuple(p.vertices) for p in mesh.polygons])
+        top = max((v.z for v in vertices), default=0.0) + 1.0  # just above: far starts cost float precision
+    finally:
+        evaluated.to_mesh_clear()
+    down = Vector((0.0, 0.0, -1.0))
+
+    def height(x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+        out = np.full(x.shape, np.nan)
+        flat = out.reshape(-1)
+        for i, (px, py) in enumerate(zip(x.reshape(-1).tolist(), y.reshape(-1).tolist())):
+            hit = tree.ray_cast(Vector((px, py, top)), down)[0]
+            if hit is not None:
+                flat[i] = hit.z
+        return out
+    return height
+
+
 # --- core -> scene -----------------------------------------------------------------------------
 
 def pose_channels(wolf, motion) -> tuple[np.ndarray, np.ndarray]:
@@ -236,7 +267,10 @@ class BakeJob:
         self.fraction = 0.0
         self.motion = None
         self._steps = synthesize_steps(self.engine, [timeline], fps=scene_fps(context.scene),
-                                       control=settings.control, correction=settings.correction)
+                                       control=settings.control, correction=settings.correction,
+                                       post_process=settings.post_process,
+                                       ground_height=ground_height_function(context, settings.ground)
+                                       if settings.post_process else None)
 
     @property
     def done(self) -> bool:

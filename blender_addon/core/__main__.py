@@ -1,4 +1,4 @@
-"""Command line: `python -m blender_addon.core synthesize|bench ...`.
+"""Command line: `python -m blender_addon.core synthesize|bench|evaluate ...`.
 
 Bad input ends with one sentence on stderr and exit status 2, never a traceback.
 """
@@ -59,12 +59,22 @@ def _parser() -> argparse.ArgumentParser:
     syn.add_argument("--control", type=_fraction, default=0.6, help="path control tau in [0, 1] (default 0.6)")
     syn.add_argument("--correction", type=_fraction, default=0.6,
                      help="prediction correction rho in [0, 1] (default 0.6)")
+    syn.add_argument("--no-post-process", action="store_true",
+                     help="leave out the post-processing (paw locking) the bake applies by default")
     model_options(syn)
 
     bench = sub.add_parser("bench", help="measure network time per frame and rollout frames per second")
     bench.add_argument("--seconds", type=_positive, default=10.0, help="length of the benchmark path (default 10 s)")
     bench.add_argument("--wolves", type=_threads, default=8, help="characters in the batched run (default 8)")
     model_options(bench)
+
+    ev = sub.add_parser("evaluate", help="run the motion-quality suite against DESIGN.md's targets and write a "
+                                         "report with plots (needs matplotlib)")
+    ev.add_argument("--out", default="out/report", help="report folder (default out/report)")
+    ev.add_argument("--quick", action="store_true",
+                    help="a 2 x 2 control x correction grid and no 10-minute stability run")
+    ev.add_argument("--strict", action="store_true", help="exit with status 1 when a check fails")
+    model_options(ev)
     return parser
 
 
@@ -78,7 +88,8 @@ def _synthesize(args) -> None:
     if notice:
         print(f"note: {notice}")
     start = time.perf_counter()
-    (motion,) = synthesize(engine, [timeline], fps=args.fps, control=args.control, correction=args.correction)
+    (motion,) = synthesize(engine, [timeline], fps=args.fps, control=args.control, correction=args.correction,
+                           post_process=not args.no_post_process)
     elapsed = time.perf_counter() - start
     write_poses(args.out, motion)
     network_frames = int(np.ceil(timeline.duration * 60 - 1e-9)) + 1
@@ -113,6 +124,7 @@ def _time_calls(fn, repeats: int) -> float:
 
 def _bench(args) -> None:
     from .model_files import open_model
+    from .postprocess import post_process_motion
     from .rollout import synthesize
 
     engine, notice = open_model(args.model, threads=args.threads, backend=args.engine)
@@ -123,25 +135,67 @@ def _bench(args) -> None:
     if notice:
         print(f"note: {notice} (speed does not depend on the weights)")
     rng = np.random.default_rng(0)
+    network_ms = {}
     for batch in (1, args.wolves):
         x = rng.normal(size=(batch, 516)).astype(np.float32)
         ms = _time_calls(lambda: engine.run(x), 200) * 1e3
+        network_ms[batch] = ms / batch
         print(f"network, {batch} character(s) per call: {ms:.3f} ms per call, {ms / batch:.3f} ms per character-frame "
               f"(thesis: 2 ms per frame)")
+    throughput = {}
     for wolves in (1, args.wolves):
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
         frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
+        # At 60 fps, post-processing the rolled-out motions afterwards is exactly what
+        # synthesize(post_process=True) does; timing the two parts apart tells their shares.
         start = time.perf_counter()
-        synthesize(engine, timelines, fps=60)
-        elapsed = time.perf_counter() - start
+        motions = synthesize(engine, timelines, fps=60, post_process=False)
+        rollout = time.perf_counter() - start
+        start = time.perf_counter()
+        for motion in motions:
+            post_process_motion(motion)
+        elapsed = rollout + time.perf_counter() - start
+        throughput[wolves] = frames / elapsed
         print(f"rollout, {wolves} character(s), {args.seconds:g} s paths: {frames / elapsed:.0f} character-frames/s "
-              f"({frames / elapsed / 60:.1f} s of animation per second)")
+              f"({frames / elapsed / 60:.1f} s of animation per second: features, inference and post-processing; "
+              f"post-processing is {(elapsed - rollout) / elapsed:.0%} of the time)")
+    print(f"ratios in this run: network {THESIS_NETWORK_MS / network_ms[1]:.1f}x faster than the thesis's "
+          f"{THESIS_NETWORK_MS:g} ms per frame; the engine's part of a bake at {throughput[1]:.0f} frames/s is "
+          f"{throughput[1] / 60:.1f}x real time at 60 fps (DESIGN target: 1000 frames/s, "
+          f"{throughput[1] / 1000:.2f}x of it); {args.wolves} wolves batched give {throughput[args.wolves] / throughput[1]:.1f}x "
+          f"the character-frames/s of 1 wolf")
+    print("keyframe writing (the fast key writer against keyframe_insert) is measured inside Blender: "
+          "python tests/run_in_blender.py --bench")
+
+
+THESIS_NETWORK_MS = 2.0
+
+
+def _evaluate(args) -> None:
+    from .evaluation import MATPLOTLIB_MISSING, EvaluationError, run_suite, write_report
+    from .model_files import open_model
+    try:
+        import matplotlib  # noqa: F401  (checked first: the report needs it, the suite takes a while)
+    except ImportError:
+        raise EvaluationError(MATPLOTLIB_MISSING) from None
+    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine)
+    if notice:
+        print(f"note: {notice}")
+    results = run_suite(engine, quick=args.quick, progress=lambda text: print(text, flush=True))
+    index = write_report(results, args.out)
+    for check in results.checks:
+        print(f"{'PASS' if check.passed else 'FAIL'}  {check.id}: {check.measured:.4g} {check.unit} "
+              f"({'<=' if check.upper else '>='} {check.threshold:.4g})")
+    failed = sum(not c.passed for c in results.checks)
+    print(f"{len(results.checks) - failed} of {len(results.checks)} checks pass; report: {index}")
+    if args.strict and failed:
+        raise SystemExit(1)
 
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        {"synthesize": _synthesize, "bench": _bench}[args.command](args)
+        {"synthesize": _synthesize, "bench": _bench, "evaluate": _evaluate}[args.command](args)
     except MannError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

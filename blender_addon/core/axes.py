@@ -38,6 +38,11 @@ def rotations_to_blender(r: np.ndarray) -> np.ndarray:
     return NETWORK_TO_BLENDER @ np.asarray(r, dtype=np.float64) @ BLENDER_TO_NETWORK
 
 
+def rotations_to_network(r: np.ndarray) -> np.ndarray:
+    """World rotation matrices (..., 3, 3) from Blender's frame to the network's."""
+    return BLENDER_TO_NETWORK @ np.asarray(r, dtype=np.float64) @ NETWORK_TO_BLENDER
+
+
 def ground_to_network(xy: np.ndarray) -> np.ndarray:
     """Blender ground-plane (x, y) to the network's ground-plane (x, z)."""
     xy = np.asarray(xy, dtype=np.float64)

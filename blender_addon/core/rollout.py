@@ -56,10 +56,16 @@ def contact_smoothstep(x: np.ndarray) -> np.ndarray:
 
 
 def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
-               correction: float = DEFAULT_CORRECTION) -> list[Motion]:
+               correction: float = DEFAULT_CORRECTION, post_process: bool = True,
+               ground_height=None) -> list[Motion]:
     """Roll the network out along each timeline (one batched call per 60 Hz frame) and
-    return each character's motion sampled at `fps`, in Blender coordinates."""
-    steps = synthesize_steps(engine, timelines, fps, control, correction)
+    return each character's motion sampled at `fps`, in Blender coordinates.
+
+    post_process: lock paws in contact and follow the ground (`postprocess`), applied to the
+    60 Hz poses after the rollout, never fed back into the network. ground_height: None (flat
+    ground at the path's height) or a Blender height function h(x, y) -> z on arrays."""
+    steps = synthesize_steps(engine, timelines, fps, control, correction, post_process=post_process,
+                             ground_height=ground_height)
     while True:
         try:
             next(steps)
@@ -68,11 +74,22 @@ def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CON
 
 
 def synthesize_steps(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
-                     correction: float = DEFAULT_CORRECTION, report_every: int = 60):
+                     correction: float = DEFAULT_CORRECTION, report_every: int = 60,
+                     post_process: bool = True, ground_height=None):
     """`synthesize` as a generator: yields the fraction done every `report_every` network
     frames (for progress bars and cancelling) and returns the motions."""
     motions = yield from _rollout(engine, timelines, control, correction, report_every)
+    if post_process:
+        motions = [_post_processed(m, ground_height) for m in motions]
     return [_to_blender(_resample(m, fps), fps) for m in motions]
+
+
+def _post_processed(m: _NetworkMotion, ground_height) -> _NetworkMotion:
+    from dataclasses import replace
+
+    from .postprocess import post_process
+    done = post_process(m.positions, m.rotations, m.contacts, m.root_position, FPS, ground_height)
+    return replace(m, positions=done.positions, rotations=done.rotations, root_position=done.root_position)
 
 
 def _rollout(engine, timelines, control: float, correction: float, report_every: int):

@@ -92,8 +92,10 @@ def engine_motion(wolf, scene=None):
     scene = scene or bpy.context.scene
     engine, _ = bake.engine_for(bpy.context)
     settings = wolf.mann
+    ground = bake.ground_height_function(bpy.context, settings.ground) if settings.post_process else None
     return synthesize(engine, [bake.path_spec(wolf).timeline()], fps=bake.scene_fps(scene),
-                      control=settings.control, correction=settings.correction)[0]
+                      control=settings.control, correction=settings.correction,
+                      post_process=settings.post_process, ground_height=ground)[0]
 
 
 def scene_state() -> dict:

@@ -104,6 +104,47 @@ def test_evaluated_pose_matches_the_engine(placement, fps):
     np.testing.assert_allclose(values, motion.contacts[sampled[2]], atol=1e-5)
 
 
+def hill_mesh(height=0.4, location=(0.0, -2.0, 0.0)):
+    """A 12 m grid with a smooth bump of `height` m (the wolf's ground object)."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=48, y_subdivisions=48, size=12.0, location=location)
+    ground = bpy.context.active_object
+    for v in ground.data.vertices:
+        v.co.z = height * math.exp(-(v.co.x ** 2 + v.co.y ** 2) / (2 * 1.5 ** 2))
+    ground.data.update()
+    return ground
+
+
+@pytest.mark.parametrize("post_process", [True, False])
+def test_post_processed_bake_on_a_ground_mesh_matches_the_engine(post_process):
+    """With the wolf's ground set, the post-processed pose follows the mesh's height, and the
+    pose Blender evaluates from the keys is still the engine's to 1 mm."""
+    scene = bpy.context.scene
+    scene.render.fps = 30
+    ground = hill_mesh()
+    wolf = add_wolf()
+    wolf.mann.ground, wolf.mann.post_process = ground, post_process
+    bpy.context.view_layer.objects.active = wolf
+    height = bake.ground_height_function(bpy.context, ground)
+    assert height(np.array([0.0]), np.array([-2.0]))[0] == pytest.approx(0.4, abs=0.01)
+    assert np.isnan(height(np.array([50.0]), np.array([0.0]))[0])
+
+    assert bpy.ops.mann.bake() == {"FINISHED"}
+    motion = engine_motion(wolf)
+    worst = 0.0
+    hips_above = []
+    for i in range(0, motion.frames, 5):
+        scene.frame_set(wolf.mann.frame_start + i)
+        heads = world_heads(wolf)
+        worst = max(worst, float(np.abs(heads - motion.positions[i]).max()))
+        hips_above.append(heads[skeleton.ROOT, 2] - height(heads[:1, 0], heads[:1, 1])[0])
+    assert worst < MM, f"evaluated bone heads are {worst * 1000:.3f} mm from the engine's joints"
+    # The control points lie at z = 0 under the bump: only post-processing lifts the wolf onto it.
+    lifted = np.ptp(motion.positions[:, skeleton.ROOT, 2]) > 0.2
+    assert lifted == post_process
+    if post_process:
+        assert min(hips_above) > 0.2, "the hips should ride above the mesh"
+
+
 def test_root_motion_is_on_the_hips():
     """The Hips keys carry the travel (the stand-in model walks about 1 m/s), the object stays."""
     wolf = add_wolf()

@@ -1,0 +1,130 @@
+"""The evaluation suite and report (blender_addon.core.evaluation, `python -m blender_addon.core evaluate`).
+
+The machinery runs on a small STAND-IN model; the quality checks (DESIGN.md "Quality") run on
+the bundled model, slow, and skip when it is not there. A check the bundled model is known to
+miss is an xfail(strict=True) with the measured figure in its reason: a regression of any other
+check fails, and an improvement that meets the target fails too, until the entry is removed.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from blender_addon.core import evaluation
+from blender_addon.core.engine import load_engine
+from blender_addon.core.model_files import BUNDLED_MODEL
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Checks the bundled model misses today: id -> the measured figure (the reason shown by pytest).
+# Measured with the shipped blender_addon/models/mann_wolf.onnx (10 epochs, validation loss 0.1174).
+KNOWN_MISSES: dict[str, str] = {
+    "path_deviation:figure_eight_canter": "mean path deviation 64.1 cm at ~4 m/s (target 9 cm): it lags and cuts inside",
+    "timing:figure_eight_canter": "the hips pass 96 cm from point 3 (never within 50 cm)",
+    "timing:stand_up": "the hips come within 25 cm of the stand point 3.2 s late (it rears up ~40 cm short)",
+    "hold:stand_up": "the hips stay within 30 cm of the stand point for 0% of the hold",
+    "foot_sliding": "0.252 m/s with post-processing (1.109 without), target 0.15; the canter figure eight alone 1.54",
+    "stability": "the network's hips spike to 5 m above the ground for a few frames while sitting",
+}
+
+
+def test_the_suite_covers_the_issue():
+    names = {c.name for c in evaluation.suite()}
+    assert {"circle", "s_curve", "corners", "stop_and_sit", "lie_and_get_up", "figure_eight_walk",
+            "figure_eight_canter", "hill"} <= names
+    styles = {c.style for c in evaluation.suite() if c.style}
+    assert styles == {"sit", "lie", "stand", "jump", "eat", "hydrate", "sneak"}
+    for case in evaluation.suite():
+        assert 3.0 <= case.timeline.duration <= 20.0, case.name
+    hill = next(c for c in evaluation.suite() if c.name == "hill")
+    # Its control points lie on the terrain it is evaluated on.
+    points = hill.timeline.positions
+    np.testing.assert_allclose(points[:, 2], hill.ground_height(points[:, 0], points[:, 1]))
+    long = evaluation.random_path(600.0)
+    assert long.duration >= 600.0
+
+
+def test_the_suite_runs_and_writes_a_report(stand_in_model, tmp_path):
+    pytest.importorskip("matplotlib")
+    results = evaluation.run_suite(load_engine(stand_in_model), quick=True, mocap=None)
+    assert [c.id for c in results.checks] == evaluation.check_ids(quick=True)
+    assert results.stand_in and results.grid.shape == (2, 2) and np.all(np.isfinite(results.grid))
+    for r in results.cases:
+        assert r.bone_error < 1e-6, r.case.name
+    index = evaluation.write_report(results, tmp_path / "report")
+    text = index.read_text()
+    for check in results.checks:
+        assert f"`{check.id}`" in text
+    assert "STAND-IN" in text and "Closing notes" in text
+    for png in ("tau_rho_grid.png", "sliding_vs_turning.png", "top_view.png", "contact_sheet.png", "hill.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 1000, png
+        assert f"]({png})" in text
+    data = json.loads((tmp_path / "report" / "results.json").read_text())
+    assert [c["id"] for c in data["checks"]] == evaluation.check_ids(quick=True)
+    assert set(data["cases"]) == {c.name for c in evaluation.suite()}
+
+
+def test_checks_state_the_margin():
+    upper = evaluation.Check("x", "under 9 cm", 0.07, 0.09, "m", True)
+    lower = evaluation.Check("y", "at least 0.6", 0.5, 0.6, "", False)
+    assert upper.passed and upper.margin == pytest.approx(0.02)
+    assert not lower.passed and lower.margin == pytest.approx(-0.1)
+    assert evaluation._margin(upper) == "2.0 cm inside" and evaluation._margin(lower) == "0.10 outside"
+
+
+def test_evaluate_without_matplotlib_says_so_in_one_sentence(tmp_path):
+    fake = tmp_path / "site" / "matplotlib"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('no matplotlib here')\n")
+    result = subprocess.run([sys.executable, "-m", "blender_addon.core", "evaluate", "--out", str(tmp_path / "r")],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120,
+                            env={"PYTHONPATH": f"{tmp_path / 'site'}:{ROOT}", "PATH": "/usr/bin:/bin"})
+    assert result.returncode == 2, result.stderr
+    message = result.stderr.strip()
+    assert "Traceback" not in message and message.count("\n") == 0
+    assert "matplotlib" in message and message.startswith("error: ")
+
+
+@pytest.mark.slow
+def test_the_mocap_reference(tmp_path):
+    directory = evaluation.mocap_directory()
+    if not directory.is_dir():
+        pytest.skip(f"the MANN dog mocap is not at {directory} (set {evaluation.MOCAP_DIR_ENV})")
+    reference = evaluation.mocap_reference(directory, cache_dir=tmp_path)
+    # shared/data/README.md: "about 0.15 m/s over frames where the root moves faster than 0.3 m/s".
+    assert 0.1 < reference["foot_sliding"] < 0.25
+    assert reference["jitter"] > 0 and reference["locomotion_frames"] > 10_000
+    # Only scalars, cached outside the repository, and read back the second time.
+    cached = list(tmp_path.glob("mocap_reference_*.json"))
+    assert len(cached) == 1 and evaluation.mocap_reference(directory, cache_dir=tmp_path) == reference
+
+
+# --- quality with the bundled model (DESIGN.md "Quality") --------------------------------------
+
+@pytest.fixture(scope="module")
+def bundled_results():
+    if not BUNDLED_MODEL.exists():
+        pytest.skip(f"no bundled model at {BUNDLED_MODEL.relative_to(ROOT)}: the quality checks need the trained wolf")
+    engine = load_engine(BUNDLED_MODEL)
+    return evaluation.run_suite(engine, quick=False)
+
+
+def _quality_params():
+    params = []
+    for check_id in evaluation.check_ids(quick=False):
+        marks = [pytest.mark.xfail(strict=True, reason=KNOWN_MISSES[check_id])] if check_id in KNOWN_MISSES else []
+        params.append(pytest.param(check_id, marks=marks, id=check_id))
+    return params
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("check_id", _quality_params())
+def test_the_bundled_model_meets_design_quality(bundled_results, check_id):
+    check = bundled_results.check(check_id)
+    assert check.passed, (f"{check.id}: {check.target}: measured {evaluation._fmt(check.measured, check.unit)}, "
+                          f"{evaluation._margin(check)} ({check.detail})")
