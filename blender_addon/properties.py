@@ -82,7 +82,7 @@ class MANN_AP_preferences(bpy.types.AddonPreferences):
 
     model_path: StringProperty(name="Model File", subtype="FILE_PATH", default="",
                                description="A trained MANN .onnx to use instead of the bundled model")
-    threads: IntProperty(name="Inference Threads", default=1, min=1, max=64,
+    threads: IntProperty(name="Inference Threads", default=2, min=1, max=64,
                          description="CPU threads for onnxruntime")
     engine: EnumProperty(name="Engine", items=_engine_items, description="Which inference engine bakes")
 

@@ -138,6 +138,10 @@ def blend(positions: np.ndarray, rotations: np.ndarray, target_positions: np.nda
     rotations slerp, the root position lerps. Weight 0 gives the first pose exactly,
     weight 1 the second exactly (no rotation round trip)."""
     weight = _broadcast(weight, _frames_of(positions))
+    if np.all(weight == 1):  # the common case: the solution as it is, without the slerp round trip
+        return target_positions, target_rotations
+    if np.all(weight == 0):
+        return positions, rotations
     q0 = quat_from_matrix(local_from_world(rotations))
     q1 = quat_from_matrix(local_from_world(target_rotations))
     local = matrix_from_quat(slerp(q0, q1, weight[..., None]))
