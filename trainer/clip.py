@@ -7,6 +7,7 @@ import numpy as np
 
 from blender_addon.core.features import FPS, NUM_STYLES
 from blender_addon.core.rotations import normalize
+from blender_addon.core.smoothing import gaussian_smooth as smooth
 
 # In the MANN dog BVH the hips' local -X axis points from the tail toward the head
 # and local +Z to the dog's left.
@@ -33,22 +34,6 @@ class Clip:
     def with_styles(self, styles: np.ndarray) -> "Clip":
         assert styles.shape == (self.frames, NUM_STYLES)
         return Clip(self.name, self.positions, self.rotations, styles, self.mirrored, self.source, dict(self.meta))
-
-
-def smooth(values: np.ndarray, sigma_frames: float) -> np.ndarray:
-    """Gaussian smoothing along axis 0 with edge reflection (no phase shift)."""
-    if sigma_frames <= 0:
-        return values
-    radius = min(int(np.ceil(3 * sigma_frames)), len(values) - 1)
-    if radius < 1:
-        return values
-    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
-    kernel /= kernel.sum()
-    padded = np.concatenate([values[radius:0:-1], values, values[-2:-radius - 2:-1]], axis=0)
-    out = np.zeros_like(values, dtype=np.float64)
-    for k, w in enumerate(kernel):
-        out += w * padded[k:k + len(values)]
-    return out
 
 
 def root_trajectory(clip: Clip, smoothing_frames: float = 2.0) -> tuple[np.ndarray, np.ndarray]:

@@ -33,6 +33,7 @@ import numpy as np
 
 from . import axes, ik, skeleton
 from .rotations import make_continuous, matrix_from_quat, quat_from_matrix
+from .smoothing import gaussian_smooth
 
 NECK = skeleton.BONE_INDEX["Neck"]
 SPINE = skeleton.BONE_INDEX["Spine"]
@@ -103,20 +104,6 @@ def _fill(values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(values), values, fallback)
 
 
-def _gaussian(values: np.ndarray, sigma_frames: float) -> np.ndarray:
-    """Gaussian smoothing along axis 0 with edge reflection."""
-    if sigma_frames <= 0 or len(values) < 2:
-        return values
-    radius = int(min(np.ceil(3 * sigma_frames), len(values) - 1))
-    k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
-    k /= k.sum()
-    padded = np.concatenate([values[radius:0:-1], values, values[-2:-radius - 2:-1]], axis=0)
-    out = np.zeros_like(values, dtype=np.float64)
-    for i, w in enumerate(k):
-        out += w * padded[i:i + len(values)]
-    return out
-
-
 def smooth_contacts(contacts: np.ndarray, fps: float, settings: Settings = DEFAULT_SETTINGS) -> np.ndarray:
     """(F, 4) the contact signal through a centred moving average (edges repeat)."""
     width = max(1, int(round(settings.contact_smoothing * fps)))
@@ -152,12 +139,12 @@ def _follow_terrain(positions, rotations, root_position, height, fps, settings):
     base = root_position[:, 1]
     hips_ground = _fill(height(positions[:, skeleton.ROOT, [0, 2]]), base)
     sigma = settings.terrain_smoothing * fps
-    lift = _gaussian(hips_ground - base, sigma)
+    lift = gaussian_smooth(hips_ground - base, sigma)
     clearance = positions[:, SITE_INDICES, 1] - base[:, None]  # paw heights above the network's ground
 
     pos, rot = ik.translate(positions, rotations, lift[:, None] * UP)
     neck_ground = _fill(height(pos[:, NECK, [0, 2]]), hips_ground)
-    rise = _gaussian(neck_ground - hips_ground, sigma)
+    rise = gaussian_smooth(neck_ground - hips_ground, sigma)
     hips = pos[:, skeleton.ROOT]
     goal = pos[:, NECK] - hips + rise[:, None] * UP  # the neck keeps its height above its own ground
     pos, rot = ik.rotate_joint(pos, rot, skeleton.ROOT, ik.swing(pos[:, NECK] - hips, goal, settings.pelvis_share))
