@@ -57,7 +57,8 @@ class MANN_PG_wolf(bpy.types.PropertyGroup):
     post_process: BoolProperty(name="Post-processing", default=True,
                                description="Lock paws in contact and follow the ground (when available)")
     ground: PointerProperty(name="Ground", type=bpy.types.Object,
-                            description="Object to snap control points onto (default: the plane z = 0)")
+                            description="Ground mesh the wolf walks on (post-processing follows its height) and "
+                                        "control points snap onto; default: the plane z = 0")
     active_point: IntProperty(name="Active Point", default=0, min=0)
     baked_action: PointerProperty(name="Baked Action", type=bpy.types.Action,
                                   description="The action the last bake wrote (replaced by the next bake)")
