@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from blender_addon.core.errors import MannError
+from blender_addon.core.errors import run_command
 
 TRAINED_ON = ("the MANN dog motion-capture data (Zhang, Starke, Komura, Saito, SIGGRAPH 2018; University of "
               "Edinburgh): real clips with automatic style labels, IK-synthesised sneak/eat/hydrate, mirrored")
@@ -133,13 +133,8 @@ def main(argv=None) -> int:
     args, extra = _parser().parse_known_args(argv)
     if extra and args.command not in ("train", "reproduce"):
         _parser().error(f"unrecognised arguments: {' '.join(extra)}")
-    try:
-        {"labels": _labels, "prepare": _prepare, "train": _train, "export": _export, "evaluate": _evaluate,
-         "reproduce": _reproduce}[args.command](args, extra)
-    except MannError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command({"labels": _labels, "prepare": _prepare, "train": _train, "export": _export,
+                        "evaluate": _evaluate, "reproduce": _reproduce}[args.command], args, extra)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from .errors import MannError
+from .errors import run_command
 
 
 def _fraction(text: str) -> float:
@@ -194,12 +194,7 @@ def _evaluate(args) -> None:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    try:
-        {"synthesize": _synthesize, "bench": _bench, "evaluate": _evaluate}[args.command](args)
-    except MannError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command({"synthesize": _synthesize, "bench": _bench, "evaluate": _evaluate}[args.command], args)
 
 
 if __name__ == "__main__":

@@ -11,3 +11,14 @@ class PathError(MannError, ValueError):
 
 class ModelError(MannError):
     """The model file is missing, unreadable or does not match this add-on's layout."""
+
+
+def run_command(command, *args) -> int:
+    """Run a CLI command: a MannError becomes its sentence on stderr and exit status 2."""
+    import sys
+    try:
+        command(*args)
+    except MannError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0

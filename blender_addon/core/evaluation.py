@@ -608,6 +608,14 @@ def _markdown(results: Results, plots: dict) -> str:
 
 # --- plots -------------------------------------------------------------------------------------
 
+
+def _save(fig, path: Path, dpi: int) -> Path:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
 def _plot_grid(results: Results, path: Path) -> Path:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(4.8, 4))
@@ -622,10 +630,7 @@ def _plot_grid(results: Results, path: Path) -> Path:
             ax.text(j, i, f"{results.grid[i, j] * 100:.1f}", ha="center", va="center", color="w", fontsize=9)
     fig.colorbar(image, ax=ax, label="mean path deviation (cm)")
     ax.set_title("Path deviation over tau x rho")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def _plot_sliding(results: Results, path: Path) -> Path:
@@ -650,10 +655,7 @@ def _plot_sliding(results: Results, path: Path) -> Path:
     ax.set_ylabel("foot sliding (m/s, 4 paws)")
     ax.legend(fontsize=8)
     ax.set_title("Foot sliding during locomotion (flat paths)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def _plot_paths(results: Results, path: Path) -> Path:
@@ -675,10 +677,7 @@ def _plot_paths(results: Results, path: Path) -> Path:
         ax.axis("off")
     axs.ravel()[0].legend(fontsize=7)
     fig.suptitle("Top view: authored path (grey) and generated hips (red); mean deviation in the titles")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=90)
 
 
 def _side_view(motion, frame: int) -> np.ndarray:
@@ -721,10 +720,7 @@ def _plot_contact_sheet(results: Results, path: Path, columns: int = 8) -> Path 
             ax.set_xlabel(f"{t:.1f} s", fontsize=7, labelpad=1)
         row[0].set_ylabel(r.case.style, fontsize=9)
     fig.suptitle("Style transitions (side view)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=100)
 
 
 def _plot_hill(results: Results, path: Path) -> Path | None:
@@ -748,7 +744,4 @@ def _plot_hill(results: Results, path: Path) -> Path | None:
     ax.set_ylabel("m")
     ax.legend(fontsize=7, ncol=2)
     ax.set_title("Over the hill")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
