@@ -25,7 +25,8 @@ from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError, 
 from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
-from trainer.train import load_checkpoint, model_from_checkpoint, normalisation, train  # noqa: E402
+from trainer.train import (PoseFeedback, load_checkpoint, model_from_checkpoint, normalisation,  # noqa: E402
+                           rollout_starts, train)
 
 GROUPS = 6
 
@@ -389,3 +390,68 @@ def test_input_noise_moves_the_carried_target_with_it(tmp_path, dataset):
                     resume=False)
     metrics = load_checkpoint(tmp_path / "noisy" / "last.pt")["metrics"]
     assert metrics[-1]["train_loss"] < metrics[0]["train_loss"] and math.isfinite(summary["val_loss"])
+
+
+def write_sequence_dataset(path, frames=120, groups=GROUPS, seed=0):
+    """Clips as the `prepare` format stores them: row t + 1's input pose is row t's target pose.
+    The pose follows a fixed smooth dynamics (unit forward/up vectors), so it is learnable."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(0, 0.8 / np.sqrt(INPUT.bones.stop - INPUT.bones.start), (INPUT.bones.stop - INPUT.bones.start,) * 2)
+
+    def unit_axes(pose):
+        b = pose.reshape(len(pose), -1, 4, 3).copy()
+        b[:, :, 1:3] /= np.linalg.norm(b[:, :, 1:3], axis=-1, keepdims=True)
+        return b.reshape(len(pose), -1)
+    X, Y = [], []
+    for g in range(groups):
+        pose = unit_axes(rng.normal(0, 1, (1, A.shape[0])))
+        poses = [pose]
+        for _ in range(frames):
+            poses.append(unit_axes(np.tanh(poses[-1] @ A) + 0.1))
+        poses = np.concatenate(poses)
+        x = np.concatenate([rng.normal(0, 1, (frames, INPUT.bones.start)), poses[:-1]], 1)
+        y = np.concatenate([np.tanh(x[:, :OUTPUT.bones.start]), poses[1:],
+                            np.tanh(x[:, :OUTPUT_DIM - OUTPUT.bones.stop])], 1)
+        X.append(x)
+        Y.append(y)
+    rows = groups * frames
+    np.savez(path, X=np.concatenate(X).astype(np.float32), Y=np.concatenate(Y).astype(np.float32),
+             styles=np.eye(NUM_STYLES, dtype=np.float32)[rng.integers(0, NUM_STYLES, rows)],
+             group=np.repeat(np.arange(groups), frames).astype(np.int32),
+             group_names=np.array([f"clip{g}" for g in range(groups)]))
+    return path
+
+
+def test_rollout_windows_stay_inside_a_clip_variant(tmp_path):
+    data = Dataset.load(write_sequence_dataset(tmp_path / "seq.npz", frames=10, groups=3))
+    continues = data.continues()
+    assert continues.sum() == 3 * 9 and not continues[[9, 19, 29]].any()
+    starts = rollout_starts(continues, 4)
+    assert starts.tolist() == [s + 10 * g for g in range(3) for s in range(7)]
+    assert rollout_starts(continues, 1).tolist() == list(range(30))
+
+
+def test_pose_feedback_of_a_perfect_prediction_is_the_next_input(tmp_path):
+    data = Dataset.load(write_sequence_dataset(tmp_path / "seq.npz", frames=20, groups=1))
+    carry = carry_forward_matrix()
+    stats = normalisation(data.X, data.Y - data.X @ carry)
+    norm_x = torch.from_numpy((data.X - stats["x_mean"]) / stats["x_std"])
+    perfect = torch.from_numpy((data.Y - data.X @ carry - stats["y_mean"]) / stats["y_std"])
+    fed = PoseFeedback(stats, carry, "cpu")(norm_x[1:], norm_x[:-1], perfect[:-1])
+    assert torch.allclose(fed, norm_x[1:], atol=1e-4)
+    moved = perfect[:-1].clone()
+    moved[:, OUTPUT.bones.start] += 1.0  # the first bone's predicted x position, one std off
+    fed = PoseFeedback(stats, carry, "cpu")(norm_x[1:], norm_x[:-1], moved)
+    changed = (fed - norm_x[1:]).abs().max(dim=0).values > 1e-4
+    assert changed.nonzero().flatten().tolist() == [INPUT.bones.start]
+
+
+def test_rollout_training_lowers_the_loss(tmp_path):
+    dataset = write_sequence_dataset(tmp_path / "seq.npz")
+    summary = train(tiny_config(carry_forward=True, rollout_steps=4, epochs=6, learning_rate=3e-3), dataset, tmp_path / "run",
+                    resume=False)
+    metrics = load_checkpoint(tmp_path / "run" / "last.pt")["metrics"]
+    assert metrics[-1]["train_loss"] < 0.9 * metrics[0]["train_loss"] and math.isfinite(summary["val_loss"])
+    with pytest.raises(DatasetError) as too_long:
+        train(tiny_config(rollout_steps=32), write_dataset(tmp_path / "random.npz"), tmp_path / "bad", resume=False)
+    assert one_sentence(too_long.value) and not (tmp_path / "bad").exists()

@@ -53,6 +53,11 @@ class TrainConfig:
     # included: a model that carries its input forward then learns to pull a drifted
     # state back instead of copying it, as its own rollouts never see clean inputs.
     input_noise: float = 0.0
+    # Train on short rollouts of this many consecutive frames of a clip: after the first, each
+    # step's input pose is the network's own prediction (not the mocap's), and the loss
+    # back-propagates through the steps, so the model learns to correct its own drift, as it
+    # must at run time. 1 = one step ahead from the mocap (teacher forcing, the thesis).
+    rollout_steps: int = 1
     # optimisation
     epochs: int = 150                    # = 10 + 20 + 40 + 80: ends at the bottom of the 4th cosine cycle
     batch_size: int = 32                 # global: split across DDP processes
@@ -88,6 +93,8 @@ class TrainConfig:
              f"gating_hidden must be {GATING_HIDDEN}, as the model file format fixes it, not {self.gating_hidden}.")
         need(0 <= self.dropout < 1, f"dropout must be in [0, 1), not {self.dropout}.")
         need(self.input_noise >= 0, f"input_noise must not be negative, not {self.input_noise}.")
+        need(1 <= self.rollout_steps <= self.batch_size,
+             f"rollout_steps must be between 1 and batch_size ({self.batch_size}), not {self.rollout_steps}.")
         need(self.epochs >= 1, f"epochs must be at least 1, not {self.epochs}.")
         need(self.batch_size >= 1, f"batch_size must be at least 1, not {self.batch_size}.")
         need(self.learning_rate > 0, f"learning_rate must be positive, not {self.learning_rate}.")

@@ -25,7 +25,7 @@ from blender_addon.core.control_signal import ground3, root_matrix, to_local, ya
 from blender_addon.core.errors import MannError
 from blender_addon.core.features import (BoneState, FPS, NUM_FUTURE_SAMPLES, NUM_SAMPLES, NUM_STYLES, Output,
                                          ROOT_SAMPLE, SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, BUFFER_ROOT, Trajectory,
-                                         encode_input, encode_output, INPUT_DIM, OUTPUT_DIM)
+                                         encode_input, encode_output, INPUT, INPUT_DIM, OUTPUT, OUTPUT_DIM)
 from blender_addon.core.skeleton import CONTACT_INDICES
 
 from .clip import Clip, mirror_clip, root_trajectory, root_velocity
@@ -60,6 +60,14 @@ class Dataset:
     @property
     def rows(self) -> int:
         return len(self.X)
+
+    def continues(self) -> np.ndarray:
+        """(N,) bool: row i + 1 is the next frame of row i's clip variant, i.e. its input pose
+        is row i's target pose (a clip's variants are stored one after another)."""
+        same = np.zeros(self.rows, bool)
+        same[:-1] = (self.group[1:] == self.group[:-1]) & np.all(
+            np.abs(self.X[1:, INPUT.bones] - self.Y[:-1, OUTPUT.bones]) < 1e-5, axis=1)
+        return same
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Dataset":

@@ -30,7 +30,8 @@ import torch.distributed as torch_dist
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from blender_addon.core.features import INPUT_DIM, NUM_STYLES, OUTPUT_DIM, STYLE_NAMES, carry_forward_matrix
+from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
+                                         carry_forward_matrix)
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError
 from .model import MANN
@@ -212,6 +213,38 @@ def plot_losses(out: Path, metrics: list[dict]) -> None:
     os.replace(out / "loss.png.partial.png", out / "loss.png")
 
 
+# --------------------------------------------------------------------------- rollouts
+
+def rollout_starts(continues: np.ndarray, steps: int) -> np.ndarray:
+    """Rows i where rows i .. i + steps - 1 are consecutive frames (continues[i]: row i + 1
+    is the frame after row i)."""
+    runs = np.concatenate([[0], np.cumsum(continues[:len(continues) - 1], dtype=np.int64)])
+    first = np.arange(max(len(continues) - steps + 1, 0))
+    return first[runs[first + steps - 1] - runs[first] == steps - 1]
+
+
+class PoseFeedback:
+    """The next normalised input of a rollout as the run-time loop builds it: the mocap's
+    trajectory (the authored control stands in for it), and the pose the network predicted,
+    with forward and up vectors renormalised. (The loop also averages the predicted
+    positions with the velocity-integrated previous ones; leaving that out here trains the
+    network on a harsher feedback than it gets.)"""
+
+    def __init__(self, stats: dict[str, np.ndarray], carry: np.ndarray, device):
+        tensor = lambda a: torch.from_numpy(np.asarray(a, np.float32)).to(device)
+        self.x_mean, self.x_std = tensor(stats["x_mean"]), tensor(stats["x_std"])
+        self.y_mean, self.y_std = tensor(stats["y_mean"]), tensor(stats["y_std"])
+        self.carry = tensor(carry)
+        assert INPUT.bones.stop == INPUT_DIM  # the pose is the input's last block
+
+    def __call__(self, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
+        raw = prediction * self.y_std + self.y_mean + (x * self.x_std + self.x_mean) @ self.carry
+        pos, fwd, up, vel = raw[:, OUTPUT.bones].reshape(len(x), NUM_BONES, 4, 3).unbind(2)
+        pose = torch.stack([pos, F.normalize(fwd, dim=-1), F.normalize(up, dim=-1), vel], 2).reshape(len(x), -1)
+        pose = (pose - self.x_mean[INPUT.bones]) / self.x_std[INPUT.bones]
+        return torch.cat([x_next[:, :INPUT.bones.start], pose], 1)
+
+
 # --------------------------------------------------------------------------- training
 
 def make_optimiser(model: MANN, config: TrainConfig, batches_per_epoch: int):
@@ -283,6 +316,15 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     if batches == 0:
         raise DatasetError(f"The training split has {len(train_rows)} rows, fewer than one batch of "
                            f"{config.batch_size}; lower batch_size.")
+    # A batch of rollouts holds batch_size frames: batch_size // rollout_steps windows.
+    windows = config.batch_size // config.rollout_steps
+    if windows % dist.world:
+        raise ConfigError(f"batch_size // rollout_steps = {windows} rollouts per batch do not split evenly "
+                          f"over {dist.world} processes.")
+    starts = rollout_starts(data.continues()[train_rows], config.rollout_steps)
+    if len(starts) < batches * windows:
+        raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
+                           "lower rollout_steps.")
 
     carry = carry_forward_matrix() if config.carry_forward else np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32)
     targets = data.Y - data.X @ carry  # what the network learns: the change from the carried-forward input
@@ -312,6 +354,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     val_style = torch.from_numpy(data.styles[val_rows].argmax(axis=1)).to(device)
     # How normalised input noise moves the normalised target through the carry-forward skip.
     noise_to_target = torch.from_numpy(stats["x_std"][:, None] * carry / stats["y_std"][None, :]).to(device)
+    feedback = PoseFeedback(stats, carry, device)
     dataset_info = {"rows": data.rows, "groups": data.group_names.tolist()}
     del data, targets  # the raw arrays are no longer needed
 
@@ -325,9 +368,9 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     local_batch = config.batch_size // dist.world
     for epoch in range(start, config.epochs):
         torch.manual_seed(epoch_seed(config.seed, epoch, dist.rank))  # dropout masks
-        order = torch.randperm(len(train_rows), generator=torch.Generator().manual_seed(epoch_seed(config.seed, epoch)))
+        order = torch.randperm(len(starts), generator=torch.Generator().manual_seed(epoch_seed(config.seed, epoch)))
         # Every rank draws the same order and takes its own share of each global batch.
-        order = order[:batches * config.batch_size].view(batches, config.batch_size)[:, dist.rank::dist.world]
+        order = torch.from_numpy(starts)[order[:batches * windows]].view(batches, windows)[:, dist.rank::dist.world]
         order = order.to(device)
         net.train()
         loss_sum = torch.zeros((), device=device)
@@ -341,7 +384,16 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             if config.input_noise > 0:
                 noise = config.input_noise * torch.randn_like(x)
                 x, y = x + noise, y - noise @ noise_to_target
-            loss = F.mse_loss(net(x), y)
+            prediction = net(x)
+            loss = F.mse_loss(prediction, y)
+            for step in range(1, config.rollout_steps):
+                rows = rows + 1
+                x = feedback(x_train[rows], x, prediction)
+                prediction = net(x)
+                # The data's target, moved through the carry-forward skip by how far the
+                # fed-back pose is from the data's.
+                loss = loss + F.mse_loss(prediction, y_train[rows] - (x - x_train[rows]) @ noise_to_target)
+            loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
