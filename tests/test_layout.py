@@ -153,3 +153,13 @@ def test_carry_forward_copies_the_pose_future_trajectory_and_root_velocity():
     np.testing.assert_allclose(carried.traj.dir, traj.dir[:, 6:], rtol=1e-6)
     np.testing.assert_allclose(carried.root[:, [0, 2]], traj.vel[:, 6], rtol=1e-6)
     assert np.all(carried.root[:, 1] == 0) and np.all(carried.contacts == 0)
+
+
+def test_carry_forward_of_chosen_parts():
+    full = features.carry_forward_matrix()
+    pose_and_path = features.carry_forward_matrix(("traj", "bones"))
+    assert not pose_and_path[:, features.OUTPUT.root].any()
+    assert np.array_equal(pose_and_path[:, :features.OUTPUT.root.start], full[:, :features.OUTPUT.root.start])
+    assert not features.carry_forward_matrix(()).any()
+    with pytest.raises(ValueError):
+        features.carry_forward_matrix(("contacts",))

@@ -25,7 +25,7 @@ from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError, 
 from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
-from trainer.train import (PoseFeedback, load_checkpoint, model_from_checkpoint, normalisation,  # noqa: E402
+from trainer.train import (MODEL_CARRIED_PARTS, PoseFeedback, load_checkpoint, model_from_checkpoint, normalisation,  # noqa: E402
                            rollout_starts, train)
 
 GROUPS = 6
@@ -162,7 +162,7 @@ def test_split_is_by_clip_and_statistics_come_from_training_rows(trained, datase
     data = Dataset.load(dataset)
     train_rows = ~np.isin(data.group_names[data.group], val_groups)
     # The network learns the change from the carried-forward input, normalised over the training rows.
-    carry = carry_forward_matrix()
+    carry = carry_forward_matrix(MODEL_CARRIED_PARTS)
     expected = normalisation(data.X[train_rows], data.Y[train_rows] - data.X[train_rows] @ carry)
     model = model_from_checkpoint(ckpt)
     for name, value in expected.items():

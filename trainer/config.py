@@ -44,10 +44,11 @@ class TrainConfig:
     gating_hidden: int = GATING_HIDDEN   # fixed by the model file format
     dropout: float = 0.3                 # the thesis's keep_prob 0.7
     dropout_inputs: bool = True          # the thesis also drops network and gating inputs
-    # Learn the change from the input carried forward (pose, future trajectory, root
-    # velocity: features.carry_forward_matrix) instead of the raw next frame. Off by
-    # default: it beats the carry-forward baseline one step ahead (nMSE 0.049 vs 0.071
-    # after one epoch) but the rollout drifts away within seconds (tried 2026-12-12).
+    # Learn the change from the input carried forward (the pose and the future trajectory:
+    # features.carry_forward_matrix) instead of the raw next frame: at 60 Hz the next frame
+    # is nearly the input, which a network reproduces poorly. The root motion is always
+    # learned whole: at run time the root's input velocity is the previous step's motion,
+    # so carrying it forward makes a loop of gain one and the wolf drifts off its path.
     carry_forward: bool = False
     # Gaussian noise (in units of each input's std) added to the training inputs, skip
     # included: a model that carries its input forward then learns to pull a drifted

@@ -37,6 +37,7 @@ from .dataset import Dataset, DatasetError
 from .model import MANN
 
 CHECKPOINT_FORMAT = "mann-trainer-checkpoint"
+MODEL_CARRIED_PARTS = ("traj", "bones")  # with carry_forward (config.py says why not the root)
 CHECKPOINT_VERSION = 1
 
 
@@ -262,15 +263,19 @@ def make_optimiser(model: MANN, config: TrainConfig, batches_per_epoch: int):
     return optimiser, scheduler
 
 
+def scaled_mse(prediction: torch.Tensor, target: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return ((prediction - target) * scale).square().mean()
+
+
 @torch.no_grad()
 def validation_losses(model: MANN, x: torch.Tensor, y: torch.Tensor, style: torch.Tensor, batch: int,
-                      dist: Distributed) -> tuple[float, list[float]]:
+                      dist: Distributed, scale: torch.Tensor) -> tuple[float, list[float]]:
     """Mean MSE over the validation rows, overall and per (argmax) style; NaN where no rows."""
     model.eval()
     sums = torch.zeros(2, NUM_STYLES, dtype=torch.float64, device=x.device)  # error sums, row counts
     for start in range(dist.rank * batch, len(x), batch * dist.world):  # DDP: each rank a share
         rows = slice(start, start + batch)
-        err = (model(x[rows]) - y[rows]).square().mean(dim=1).double()
+        err = ((model(x[rows]) - y[rows]) * scale).square().mean(dim=1).double()
         onehot = F.one_hot(style[rows], NUM_STYLES).double()
         sums[0] += err @ onehot
         sums[1] += onehot.sum(dim=0)
@@ -326,9 +331,13 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
 
-    carry = carry_forward_matrix() if config.carry_forward else np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32)
+    carry = carry_forward_matrix(MODEL_CARRIED_PARTS if config.carry_forward else ())
     targets = data.Y - data.X @ carry  # what the network learns: the change from the carried-forward input
     stats = normalisation(data.X[train_rows], targets[train_rows])
+    # The loss weighs each output's error by the spread of the output itself, not of the change
+    # the network learns: the evaluation's yardstick. (Scaled by the change's much smaller
+    # spread, a pose drifting a centimetre in a rollout would drown every other error.)
+    loss_scale = torch.from_numpy(stats["y_std"] / safe_std(data.Y[train_rows]).astype(np.float32)).to(device)
     model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs, seed=config.seed)
     model.set_carry_forward(carry)
     model.set_normalisation(**stats)
@@ -385,14 +394,14 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 noise = config.input_noise * torch.randn_like(x)
                 x, y = x + noise, y - noise @ noise_to_target
             prediction = net(x)
-            loss = F.mse_loss(prediction, y)
+            loss = scaled_mse(prediction, y, loss_scale)
             for step in range(1, config.rollout_steps):
                 rows = rows + 1
                 x = feedback(x_train[rows], x, prediction)
                 prediction = net(x)
                 # The data's target, moved through the carry-forward skip by how far the
                 # fed-back pose is from the data's.
-                loss = loss + F.mse_loss(prediction, y_train[rows] - (x - x_train[rows]) @ noise_to_target)
+                loss = loss + scaled_mse(prediction, y_train[rows] - (x - x_train[rows]) @ noise_to_target, loss_scale)
             loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -406,7 +415,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         bar.close()
         train_loss = float(dist.sum(loss_sum.double()).item() / (batches * dist.world))  # .item() syncs a GPU
         seconds = time.perf_counter() - began  # training only, not validation
-        val_loss, per_style = validation_losses(model, x_val, y_val, val_style, config.eval_batch_size, dist)
+        val_loss, per_style = validation_losses(model, x_val, y_val, val_style, config.eval_batch_size, dist, loss_scale)
         row = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
                "learning_rate": float(last_lr),  # of the epoch's last batch (the next may restart)
                "samples_per_s": batches * config.batch_size / seconds, "seconds": seconds,

@@ -154,23 +154,33 @@ def decode_output(y: np.ndarray) -> Output:
                   root=y[..., OUTPUT.root], contacts=y[..., OUTPUT.contacts])
 
 
-def _carry_forward_pairs() -> tuple[np.ndarray, np.ndarray]:
-    """(input index, output index) pairs of the carry-forward prediction."""
+CARRIED_PARTS = ("traj", "bones", "root")
+
+
+def _carry_forward_pairs(parts) -> tuple[np.ndarray, np.ndarray]:
+    """(input index, output index) pairs of the carry-forward prediction of `parts`."""
+    unknown = set(parts) - set(CARRIED_PARTS)
+    if unknown:
+        raise ValueError(f"cannot carry {sorted(unknown)} forward; the parts are {CARRIED_PARTS}")
     pairs = []
-    for s in range(NUM_FUTURE_SAMPLES):  # the future trajectory: input samples 6..11 as output samples 0..5
-        pairs += [((ROOT_SAMPLE + s) * TRAJ_IN_WIDTH + f, s * TRAJ_OUT_WIDTH + f) for f in range(TRAJ_OUT_WIDTH)]
-    pairs += [(INPUT.bones.start + k, OUTPUT.bones.start + k) for k in range(NUM_BONES * BONE_WIDTH)]  # the pose
-    root_vel = ROOT_SAMPLE * TRAJ_IN_WIDTH + 4  # the root's velocity (x, z) as its motion; no turn
-    pairs += [(root_vel, OUTPUT.root.start), (root_vel + 1, OUTPUT.root.start + 2)]
-    inputs, outputs = zip(*pairs)
-    return np.array(inputs), np.array(outputs)
+    if "traj" in parts:  # the future trajectory: input samples 6..11 as output samples 0..5
+        for s in range(NUM_FUTURE_SAMPLES):
+            pairs += [((ROOT_SAMPLE + s) * TRAJ_IN_WIDTH + f, s * TRAJ_OUT_WIDTH + f) for f in range(TRAJ_OUT_WIDTH)]
+    if "bones" in parts:  # the pose
+        pairs += [(INPUT.bones.start + k, OUTPUT.bones.start + k) for k in range(NUM_BONES * BONE_WIDTH)]
+    if "root" in parts:  # the root's velocity (x, z) as its motion; no turn
+        root_vel = ROOT_SAMPLE * TRAJ_IN_WIDTH + 4
+        pairs += [(root_vel, OUTPUT.root.start), (root_vel + 1, OUTPUT.root.start + 2)]
+    inputs, outputs = zip(*pairs) if pairs else ((), ())
+    return np.array(inputs, np.int64), np.array(outputs, np.int64)
 
 
-def carry_forward_matrix() -> np.ndarray:
+def carry_forward_matrix(parts=CARRIED_PARTS) -> np.ndarray:
     """(516, 367) float32 C with `x @ C` = the no-learning prediction that carries the input's
-    pose, future trajectory and root velocity over to the next frame (contacts, not linear
-    in the input, stay 0). Models add it to their output and learn only the change."""
-    inputs, outputs = _carry_forward_pairs()
+    future trajectory ("traj"), pose ("bones") and root velocity ("root") over to the next
+    frame (contacts, not linear in the input, stay 0). Models add it to their output and
+    learn only the change."""
+    inputs, outputs = _carry_forward_pairs(parts)
     matrix = np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32)
     matrix[inputs, outputs] = 1.0
     return matrix
