@@ -6,7 +6,8 @@ from blender_addon.core import skeleton
 from blender_addon.core.control_signal import ground3, root_matrix, to_world, turn
 from blender_addon.core.features import FPS, decode_input, decode_output
 from trainer.clip import Clip, mirror_clip, root_trajectory
-from trainer.dataset import CONTACT_HEIGHT, clip_features, contact_labels
+from blender_addon.core.features import CONTACT_HEIGHT
+from trainer.dataset import clip_features, contact_labels
 
 
 def walking_in_a_circle(frames=300, radius=2.0, speed=1.0):

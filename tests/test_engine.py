@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from blender_addon.core import engine as engine_module
 from blender_addon.core.engine import load_engine, onnxruntime_available
 from blender_addon.core.errors import ModelError
-from blender_addon.core.features import GATING_INDICES, INPUT_DIM, OUTPUT_DIM, SAMPLE_OFFSETS, carry_forward_matrix
+from blender_addon.core.features import (CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, GATING_INDICES, INPUT_DIM,
+                                         OUTPUT_DIM, SAMPLE_OFFSETS, carry_forward_matrix, contact_carry_matrix)
 from blender_addon.core.mann_model import (STAND_IN_TRAINED_ON, MannWeights, random_mann_weights,
                                            read_mann_weights, standard_metadata, validate_metadata,
                                            write_mann_onnx)
@@ -47,13 +48,18 @@ def loud_weights(seed: int, experts: int = 4, hidden: int = 64) -> MannWeights:
         changes[f"expert{l}_b"] = rng.normal(0, 0.3, biases.shape).astype(np.float32)
     for l in range(3):
         changes[f"gate{l}_b"] = rng.normal(0, 0.3, getattr(w, f"gate{l}_b").shape).astype(np.float32)
-    changes["carry_w"] = carry_forward_matrix()  # the skip of a model that learns the change
+    changes["carry_w"] = carry_forward_matrix()  # the skips of a model that learns the change
+    changes["contact_w"] = (contact_carry_matrix() + rng.normal(0, 0.1, w.contact_w.shape)).astype(np.float32)
     return dataclasses.replace(w, **changes)
 
 
 def inputs_near_mean(weights: MannWeights, n: int, seed: int = 0) -> np.ndarray:
+    """Random inputs; in every other row the paw sites are near the ground, some slow, some fast."""
     rng = np.random.default_rng(seed)
-    return (weights.x_mean + weights.x_std * rng.standard_normal((n, INPUT_DIM))).astype(np.float32)
+    x = weights.x_mean + weights.x_std * rng.standard_normal((n, INPUT_DIM))
+    x[::2, CONTACT_HEIGHT_INPUTS] = rng.uniform(-0.01, 0.04, (len(x[::2]), 4))
+    x[::2, CONTACT_VELOCITY_INPUTS] = rng.uniform(-0.9, 0.9, (len(x[::2]), 4, 3))
+    return x.astype(np.float32)
 
 
 def per_sample_mann(w: MannWeights, x: np.ndarray) -> np.ndarray:
@@ -79,7 +85,9 @@ def per_sample_mann(w: MannWeights, x: np.ndarray) -> np.ndarray:
             h = blended_w @ h + blended_b
             if l < 2:
                 h = elu(h)
-        rows.append(h * w.y_std + w.y_mean + row @ w.carry_w)
+        contacts = [float(row[CONTACT_HEIGHT_INPUTS[k]] < 0.025 and np.linalg.norm(row[CONTACT_VELOCITY_INPUTS[k]]) < 1.0)
+                    for k in range(4)]
+        rows.append(h * w.y_std + w.y_mean + row @ w.carry_w + np.array(contacts) @ w.contact_w)
     return np.array(rows)
 
 

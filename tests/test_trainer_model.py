@@ -13,7 +13,8 @@ torch = pytest.importorskip("torch")
 
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
-from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,  # noqa: E402
+from blender_addon.core.features import (CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,  # noqa: E402
+                                         INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
                                          STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
@@ -66,7 +67,7 @@ def dataset(tmp_path_factory):
 def trained(tmp_path_factory, dataset):
     """A tiny model trained for 3 epochs, learning the change from the carried-forward input: (out dir, summary)."""
     out = tmp_path_factory.mktemp("run")
-    return out, train(tiny_config(carry_forward=True), dataset, out, resume=False)
+    return out, train(tiny_config(carry_forward=1.0), dataset, out, resume=False)
 
 
 def expressive_weights(seed=3, experts=3, hidden=48) -> MannWeights:
@@ -79,6 +80,8 @@ def expressive_weights(seed=3, experts=3, hidden=48) -> MannWeights:
         setattr(w, f"expert{l}_w", getattr(w, f"expert{l}_w") * np.float32(6))
         setattr(w, f"expert{l}_b", rng.normal(0, 0.3, getattr(w, f"expert{l}_b").shape).astype(np.float32))
         setattr(w, f"gate{l}_w", getattr(w, f"gate{l}_w") * np.float32(3))
+    w.carry_w = carry_forward_matrix()
+    w.contact_w = rng.normal(0, 1, w.contact_w.shape).astype(np.float32)
     return w
 
 
@@ -89,7 +92,10 @@ def test_torch_forward_equals_the_engines_on_the_same_weights(tmp_path):
     path = tmp_path / "m.onnx"
     write_mann_onnx(path, weights, standard_metadata(3, 48, "test", "test", stand_in=True))
     model = from_mann_weights(weights).eval()
-    x = (weights.x_mean + weights.x_std * np.random.default_rng(0).normal(0, 1, (64, INPUT_DIM))).astype(np.float32)
+    rng = np.random.default_rng(0)
+    x = (weights.x_mean + weights.x_std * rng.normal(0, 1, (64, INPUT_DIM))).astype(np.float32)
+    x[::2, CONTACT_HEIGHT_INPUTS] = rng.uniform(-0.01, 0.04, (32, 4))  # paws near the ground, some slow
+    x[::2, CONTACT_VELOCITY_INPUTS] = rng.uniform(-0.9, 0.9, (32, 4, 3))
     with torch.no_grad():
         y_torch = model.forward_raw(torch.from_numpy(x)).numpy()
         blend = model.blend_weights(model.normalise(torch.from_numpy(x))).numpy()
@@ -347,13 +353,16 @@ def test_baseline_carries_the_input_forward():
     sample = lambda k: INPUT.traj.start + k * TRAJ_IN_WIDTH  # noqa: E731
     site_y = [INPUT.bones.start + 12 * BONE_INDEX[s] + 1 for s in CONTACT_SITES]
     X[:, site_y] = [[0.0, 0.02, 0.03, -0.1], [0.5, 0.5, 0.5, 0.5], [0.024, 0.026, 0.0, 0.0]]
+    for site in CONTACT_SITES:  # slow paws (0.6 m/s) but the last one of the last row (1.2 m/s)
+        X[:, INPUT.bones.start + 12 * BONE_INDEX[site] + 9:][:, :3] = [0.0, 0.6, 0.0]
+    X[2, INPUT.bones.start + 12 * BONE_INDEX[CONTACT_SITES[3]] + 10] = 1.2
     Y = baseline_prediction(X)
     np.testing.assert_array_equal(Y[:, OUTPUT.bones], X[:, INPUT.bones])
     for k in range(6):  # future sample k = input sample 6 + k: pos, dir, vel
         np.testing.assert_array_equal(Y[:, 6 * k:6 * k + 6], X[:, sample(ROOT_SAMPLE + k):sample(ROOT_SAMPLE + k) + 6])
     root_vel = X[:, sample(ROOT_SAMPLE) + 4:sample(ROOT_SAMPLE) + 6]
     np.testing.assert_array_equal(Y[:, OUTPUT.root], np.stack([root_vel[:, 0], 0 * root_vel[:, 0], root_vel[:, 1]], 1))
-    np.testing.assert_array_equal(Y[:, OUTPUT.contacts], [[1, 1, 0, 1], [0, 0, 0, 0], [1, 0, 1, 1]])
+    np.testing.assert_array_equal(Y[:, OUTPUT.contacts], [[1, 1, 0, 1], [0, 0, 0, 0], [1, 0, 1, 0]])
 
 
 def test_evaluate_scores_a_perfect_baseline_as_zero(stand_in_model):
@@ -386,7 +395,7 @@ def test_schedule_restarts_at_10_30_70_and_weight_decay_is_really_applied():
 
 def test_input_noise_moves_the_carried_target_with_it(tmp_path, dataset):
     """With the skip fed the same noisy input, a model trained on noise still lowers its loss."""
-    summary = train(tiny_config(carry_forward=True, input_noise=0.2, epochs=2), dataset, tmp_path / "noisy",
+    summary = train(tiny_config(carry_forward=1.0, input_noise=0.2, epochs=2), dataset, tmp_path / "noisy",
                     resume=False)
     metrics = load_checkpoint(tmp_path / "noisy" / "last.pt")["metrics"]
     assert metrics[-1]["train_loss"] < metrics[0]["train_loss"] and math.isfinite(summary["val_loss"])
@@ -448,7 +457,7 @@ def test_pose_feedback_of_a_perfect_prediction_is_the_next_input(tmp_path):
 
 def test_rollout_training_lowers_the_loss(tmp_path):
     dataset = write_sequence_dataset(tmp_path / "seq.npz")
-    summary = train(tiny_config(carry_forward=True, rollout_steps=4, epochs=6, learning_rate=3e-3), dataset, tmp_path / "run",
+    summary = train(tiny_config(carry_forward=1.0, rollout_steps=4, epochs=6, learning_rate=3e-3), dataset, tmp_path / "run",
                     resume=False)
     metrics = load_checkpoint(tmp_path / "run" / "last.pt")["metrics"]
     assert metrics[-1]["train_loss"] < 0.9 * metrics[0]["train_loss"] and math.isfinite(summary["val_loss"])

@@ -44,12 +44,15 @@ class TrainConfig:
     gating_hidden: int = GATING_HIDDEN   # fixed by the model file format
     dropout: float = 0.3                 # the thesis's keep_prob 0.7
     dropout_inputs: bool = True          # the thesis also drops network and gating inputs
-    # Learn the change from the input carried forward (the pose and the future trajectory:
-    # features.carry_forward_matrix) instead of the raw next frame: at 60 Hz the next frame
-    # is nearly the input, which a network reproduces poorly. The root motion is always
-    # learned whole: at run time the root's input velocity is the previous step's motion,
-    # so carrying it forward makes a loop of gain one and the wolf drifts off its path.
-    carry_forward: bool = False
+    # Learn the change from the input carried forward instead of the raw next frame: at 60 Hz
+    # the next frame is nearly the input, which a network reproduces poorly. The skip adds
+    # carry_forward x (the pose and future trajectory: features.carry_forward_matrix) and
+    # the input's contact state. Below 1 the carried copy leaks, so a rollout's own errors
+    # fade (by 1 - carry_forward a frame) instead of piling up: with the full copy (tried
+    # 2026-12-12) the wolf's hips sank into the ground within seconds. The root motion is
+    # always learned whole: its input velocity is the previous step's motion, a loop of gain
+    # one at run time. 0: no skip (the thesis).
+    carry_forward: float = 0.0
     # Gaussian noise (in units of each input's std) added to the training inputs, skip
     # included: a model that carries its input forward then learns to pull a drifted
     # state back instead of copying it, as its own rollouts never see clean inputs.
@@ -93,6 +96,7 @@ class TrainConfig:
         need(self.gating_hidden == GATING_HIDDEN,
              f"gating_hidden must be {GATING_HIDDEN}, as the model file format fixes it, not {self.gating_hidden}.")
         need(0 <= self.dropout < 1, f"dropout must be in [0, 1), not {self.dropout}.")
+        need(0 <= self.carry_forward <= 1, f"carry_forward must be in [0, 1], not {self.carry_forward}.")
         need(self.input_noise >= 0, f"input_noise must not be negative, not {self.input_noise}.")
         need(1 <= self.rollout_steps <= self.batch_size,
              f"rollout_steps must be between 1 and batch_size ({self.batch_size}), not {self.rollout_steps}.")

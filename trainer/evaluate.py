@@ -9,8 +9,8 @@ use the same s, computed over all evaluated frames.
 
 The baseline carries the input forward: the input's bone features as the next
 pose, the input's trajectory samples 6..11 as the future samples, the root
-sample's velocity (no turn) as the root motion, and a paw in contact while its
-site is below 2.5 cm.
+sample's velocity (no turn) as the root motion, and the input's contact state
+(a paw site below 2.5 cm and slower than 1 m/s) as the contacts.
 """
 from __future__ import annotations
 
@@ -20,20 +20,16 @@ import numpy as np
 
 from blender_addon.core.engine import load_engine
 from blender_addon.core.features import (INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
-                                         carry_forward_matrix, decode_input)
-from blender_addon.core.skeleton import CONTACT_INDICES
+                                         carry_forward_matrix, contact_carry_matrix, input_contacts)
 from .config import MIN_STD
-from .dataset import CONTACT_HEIGHT, DatasetError
+from .dataset import DatasetError
 
 
 
 def baseline_prediction(X: np.ndarray) -> np.ndarray:
     """The carry-forward prediction (N, 367) for raw inputs X (N, 516)."""
     X = np.asarray(X, np.float32)
-    prediction = X @ carry_forward_matrix()
-    _, bones = decode_input(X)
-    prediction[:, OUTPUT.contacts] = bones.pos[:, CONTACT_INDICES, 1] < CONTACT_HEIGHT
-    return prediction
+    return X @ carry_forward_matrix() + input_contacts(X) @ contact_carry_matrix()
 
 
 def _scores(err_model: np.ndarray, err_base: np.ndarray) -> dict:

@@ -19,7 +19,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from blender_addon.core.features import GATING_INDICES, INPUT_DIM, OUTPUT_DIM
+from blender_addon.core.features import (CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED, CONTACT_VELOCITY_INPUTS,
+                                         GATING_INDICES, INPUT_DIM, OUTPUT_DIM)
+from blender_addon.core.skeleton import CONTACT_SITES
 from blender_addon.core.mann_model import GATING_HIDDEN, NUM_LAYERS, MannWeights
 
 STATISTICS = ("x_mean", "x_std", "y_mean", "y_std")
@@ -39,6 +41,10 @@ class MANN(nn.Module):
         # A fixed skip added to the raw output (features.carry_forward_matrix when the network
         # learns only the change from the carried-forward input; zero otherwise).
         self.register_buffer("carry_w", torch.zeros(INPUT_DIM, OUTPUT_DIM))
+        # ... and the input's contact state (features.input_contacts) through (4, 367) contact_w.
+        self.register_buffer("contact_w", torch.zeros(len(CONTACT_SITES), OUTPUT_DIM))
+        self.register_buffer("contact_height_inputs", torch.as_tensor(CONTACT_HEIGHT_INPUTS), persistent=False)
+        self.register_buffer("contact_velocity_inputs", torch.as_tensor(CONTACT_VELOCITY_INPUTS), persistent=False)
         for l in range(NUM_LAYERS):
             g_in, g_out = self.gate_dims[l:l + 2]
             m_in, m_out = self.main_dims[l:l + 2]
@@ -63,8 +69,10 @@ class MANN(nn.Module):
             getattr(self, f"expert{l}_b").zero_()
 
     @torch.no_grad()
-    def set_carry_forward(self, matrix) -> None:
+    def set_carry_forward(self, matrix, contacts=None) -> None:
         self.carry_w.copy_(torch.as_tensor(np.asarray(matrix), dtype=torch.float32))
+        if contacts is not None:
+            self.contact_w.copy_(torch.as_tensor(np.asarray(contacts), dtype=torch.float32))
 
     @torch.no_grad()
     def set_normalisation(self, x_mean, x_std, y_mean, y_std) -> None:
@@ -72,8 +80,9 @@ class MANN(nn.Module):
             getattr(self, name).copy_(torch.as_tensor(np.asarray(value), dtype=torch.float32))
 
     def load_checkpoint_state(self, state: dict) -> None:
-        """load_state_dict, accepting checkpoints written before `carry_w` existed (no skip)."""
-        self.load_state_dict({"carry_w": torch.zeros_like(self.carry_w), **state})
+        """load_state_dict, accepting checkpoints written before the skips existed (none)."""
+        self.load_state_dict({"carry_w": torch.zeros_like(self.carry_w),
+                              "contact_w": torch.zeros_like(self.contact_w), **state})
 
     def _drop(self, h: torch.Tensor, is_input: bool) -> torch.Tensor:
         p = self.dropout if (self.dropout_inputs or not is_input) else 0.0
@@ -103,9 +112,16 @@ class MANN(nn.Module):
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.x_mean) / self.x_std
 
+    def input_contacts(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, 4) features.input_contacts of raw inputs."""
+        low = x[:, self.contact_height_inputs] < CONTACT_HEIGHT
+        slow = x[:, self.contact_velocity_inputs].square().sum(dim=-1) < CONTACT_SPEED ** 2
+        return (low & slow).to(x.dtype)
+
     def forward_raw(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 516) raw inputs -> (N, 367) raw outputs: the exported graph's function."""
-        return self(self.normalise(x)) * self.y_std + self.y_mean + x @ self.carry_w
+        return (self(self.normalise(x)) * self.y_std + self.y_mean + x @ self.carry_w
+                + self.input_contacts(x) @ self.contact_w)
 
 
 def unwrap(model: nn.Module) -> MANN:

@@ -31,13 +31,13 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
-                                         carry_forward_matrix)
+                                         carry_forward_matrix, contact_carry_matrix, input_contacts)
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError
 from .model import MANN
 
 CHECKPOINT_FORMAT = "mann-trainer-checkpoint"
-MODEL_CARRIED_PARTS = ("traj", "bones")  # with carry_forward (config.py says why not the root)
+MODEL_CARRIED_PARTS = ("traj", "bones")  # scaled by config.carry_forward (which says why not the root)
 CHECKPOINT_VERSION = 1
 
 
@@ -331,15 +331,17 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
 
-    carry = carry_forward_matrix(MODEL_CARRIED_PARTS if config.carry_forward else ())
-    targets = data.Y - data.X @ carry  # what the network learns: the change from the carried-forward input
+    carry = config.carry_forward * carry_forward_matrix(MODEL_CARRIED_PARTS)
+    contact_carry = contact_carry_matrix() * (config.carry_forward > 0)
+    # What the network learns: the change from the carried-forward input.
+    targets = data.Y - data.X @ carry - input_contacts(data.X) @ contact_carry
     stats = normalisation(data.X[train_rows], targets[train_rows])
     # The loss weighs each output's error by the spread of the output itself, not of the change
     # the network learns: the evaluation's yardstick. (Scaled by the change's much smaller
     # spread, a pose drifting a centimetre in a rollout would drown every other error.)
     loss_scale = torch.from_numpy(stats["y_std"] / safe_std(data.Y[train_rows]).astype(np.float32)).to(device)
     model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs, seed=config.seed)
-    model.set_carry_forward(carry)
+    model.set_carry_forward(carry, contact_carry)
     model.set_normalisation(**stats)
     model.to(device)
     optimiser, scheduler = make_optimiser(model, config, batches)

@@ -157,6 +157,31 @@ def decode_output(y: np.ndarray) -> Output:
 CARRIED_PARTS = ("traj", "bones", "root")
 
 
+# A paw touches the ground while its end site is below CONTACT_HEIGHT above the ground and
+# slower than CONTACT_SPEED: the trainer's contact labels, and the contact state of an input.
+CONTACT_HEIGHT = 0.025  # m
+CONTACT_SPEED = 1.0     # m/s
+_SITE_COLUMNS = INPUT.bones.start + BONE_WIDTH * np.array([BONE_NAMES.index(s) for s in CONTACT_SITES])
+CONTACT_HEIGHT_INPUTS = _SITE_COLUMNS + 1                            # (4,) each site's height
+CONTACT_VELOCITY_INPUTS = _SITE_COLUMNS[:, None] + 9 + np.arange(3)  # (4, 3) each site's velocity
+
+
+def input_contacts(x: np.ndarray) -> np.ndarray:
+    """(..., 4) float32: 1 where a paw of the input pose touches the ground (the contact label
+    of the input's frame, computed from its features)."""
+    low = x[..., CONTACT_HEIGHT_INPUTS] < CONTACT_HEIGHT
+    slow = np.square(x[..., CONTACT_VELOCITY_INPUTS]).sum(axis=-1) < CONTACT_SPEED ** 2
+    return (low & slow).astype(np.float32)
+
+
+def contact_carry_matrix() -> np.ndarray:
+    """(4, 367) float32 P with `input_contacts(x) @ P` = the input's contact state carried over
+    to the output's contacts (a model that adds it learns only where contacts change)."""
+    matrix = np.zeros((len(CONTACT_SITES), OUTPUT_DIM), np.float32)
+    matrix[np.arange(len(CONTACT_SITES)), OUTPUT.contacts.start + np.arange(len(CONTACT_SITES))] = 1.0
+    return matrix
+
+
 def _carry_forward_pairs(parts) -> tuple[np.ndarray, np.ndarray]:
     """(input index, output index) pairs of the carry-forward prediction of `parts`."""
     unknown = set(parts) - set(CARRIED_PARTS)

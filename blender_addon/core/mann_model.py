@@ -11,7 +11,9 @@ Forward pass (REFERENCE_IMPL.md §3.7, §4.1), with x the raw (N, 516) input:
     g  = elu(g @ gate1_w + gate1_b)                          (N, 32)
     w  = softmax(g @ gate2_w + gate2_b)                      (N, E)
     h  = sum_e w[:, e] * (h @ A_l[e]) + w @ expert{l}_b      for l = 0, 1, 2, ELU after 0 and 1
-    y  = h * y_std + y_mean                                  (N, 367)
+    y  = h * y_std + y_mean + x @ carry_w                    (N, 367)
+         + features.input_contacts(x) @ contact_w
+(carry_w and contact_w are zero unless the model learns the change from its input.)
 This equals MANN's per-sample blended weights W_l = sum_e w_e A_l[e]. All experts
 of a layer are stored side by side as expert{l}_w, shape (in, E * out), column
 e * out + o being expert e's output o, so the graph runs one GEMM per layer.
@@ -25,10 +27,10 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from .errors import ModelError
-from .features import (FPS, GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM,
-                       SAMPLE_OFFSETS, STYLE_NAMES)
+from .features import (CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED, CONTACT_VELOCITY_INPUTS, FPS,
+                       GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM, SAMPLE_OFFSETS, STYLE_NAMES)
 from .onnx_format import FLOAT, Node, OnnxFormatError, ValueInfo, read_model, write_model
-from .skeleton import BONE_NAMES
+from .skeleton import BONE_NAMES, CONTACT_SITES
 
 OPSET = 17
 GATING_HIDDEN = 32
@@ -68,6 +70,9 @@ class MannWeights:
     # (516, 367): a fixed linear skip added to the output (features.carry_forward_matrix for a
     # model that learns the change from the carried-forward input; zero for none).
     carry_w: np.ndarray = field(default_factory=lambda: np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32))
+    # (4, 367): the input's contact state (features.input_contacts, 0 or 1 per paw) through this
+    # matrix is added too (features.contact_carry_matrix for a model that learns contact changes).
+    contact_w: np.ndarray = field(default_factory=lambda: np.zeros((len(CONTACT_SITES), OUTPUT_DIM), np.float32))
 
     @property
     def experts(self) -> int:
@@ -99,7 +104,8 @@ class MannWeights:
                 "expert0_w": (INPUT_DIM, e * h), "expert0_b": (e, h),
                 "expert1_w": (h, e * h), "expert1_b": (e, h),
                 "expert2_w": (h, e * OUTPUT_DIM), "expert2_b": (e, OUTPUT_DIM),
-                "gating_indices": (len(GATING_INDICES),), "carry_w": (INPUT_DIM, OUTPUT_DIM)}
+                "gating_indices": (len(GATING_INDICES),), "carry_w": (INPUT_DIM, OUTPUT_DIM),
+                "contact_w": (len(CONTACT_SITES), OUTPUT_DIM)}
 
     def shape_problem(self) -> str | None:
         """The first array whose shape does not fit the others, as a phrase, or None."""
@@ -226,7 +232,12 @@ def validate_metadata(metadata: dict[str, str], path: str | os.PathLike) -> None
 def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]]:
     """The ONNX nodes and initializers computing the forward pass in the module docstring."""
     constants = {"blend_axes": np.array([1], np.int64),   # ReduceSum over the experts
-                 "expert_axis": np.array([2], np.int64)}  # (N, E) -> (N, E, 1)
+                 "expert_axis": np.array([2], np.int64),  # (N, E) -> (N, E, 1)
+                 "last_axis": np.array([-1], np.int64),
+                 "contact_height_inputs": CONTACT_HEIGHT_INPUTS.astype(np.int64),
+                 "contact_velocity_inputs": CONTACT_VELOCITY_INPUTS.astype(np.int64),
+                 "contact_height": np.array([CONTACT_HEIGHT], np.float32),
+                 "contact_speed_sq": np.array([CONTACT_SPEED ** 2], np.float32)}
     nodes = [
         Node("Sub", ["x", "x_mean"], ["x_centred"], "normalise_sub"),
         Node("Div", ["x_centred", "x_std"], ["xn"], "normalise_div"),
@@ -263,7 +274,19 @@ def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]
     nodes += [Node("Mul", [h, "y_std"], ["y_scaled"], "denormalise_mul"),
               Node("Add", ["y_scaled", "y_mean"], ["y_change"], "denormalise_add"),
               Node("MatMul", ["x", "carry_w"], ["y_carried"], "carry_forward"),
-              Node("Add", ["y_change", "y_carried"], ["y"], "add_carried")]
+              Node("Add", ["y_change", "y_carried"], ["y_moved"], "add_carried"),
+              # features.input_contacts: a paw site low and slow in the input touches the ground.
+              Node("Gather", ["x", "contact_height_inputs"], ["site_height"], "site_height", {"axis": 1}),
+              Node("Less", ["site_height", "contact_height"], ["site_low"], "site_low"),
+              Node("Gather", ["x", "contact_velocity_inputs"], ["site_velocity"], "site_velocity", {"axis": 1}),
+              Node("Mul", ["site_velocity", "site_velocity"], ["site_velocity_sq"], "site_velocity_sq"),
+              Node("ReduceSum", ["site_velocity_sq", "last_axis"], ["site_speed_sq"], "site_speed_sq",
+                   {"keepdims": 0}),
+              Node("Less", ["site_speed_sq", "contact_speed_sq"], ["site_slow"], "site_slow"),
+              Node("And", ["site_low", "site_slow"], ["site_contact"], "site_contact"),
+              Node("Cast", ["site_contact"], ["input_contacts"], "input_contacts", {"to": FLOAT}),
+              Node("MatMul", ["input_contacts", "contact_w"], ["y_contacts"], "carry_contacts"),
+              Node("Add", ["y_moved", "y_contacts"], ["y"], "add_contacts")]
     arrays = {name: np.asarray(v, np.int64 if name == "gating_indices" else np.float32)
               for name, v in weights.arrays().items()}
     return nodes, {**arrays, **constants}
@@ -311,8 +334,9 @@ def mann_weights_from_initializers(initializers: dict[str, np.ndarray], metadata
                                    path: str | os.PathLike) -> MannWeights:
     """Collect a model file's initializers into MannWeights, checking that they fit together."""
     model = _display_name(path)
-    names = [f.name for f in fields(MannWeights) if f.name in initializers or f.name != "carry_w"]
-    for name in names:  # files written before carry_w existed have no skip: it defaults to zero
+    skips = ("carry_w", "contact_w")
+    names = [f.name for f in fields(MannWeights) if f.name in initializers or f.name not in skips]
+    for name in names:  # files written before the skips existed have none: they default to zero
         if name not in initializers:
             raise ModelError(f"Model '{model}' lacks the weight '{name}', so it is not a MANN of this add-on.")
     arrays = {n: initializers[n].astype(np.int64 if n == "gating_indices" else np.float32, copy=False)
