@@ -2,6 +2,8 @@
 and that it never feeds back into the network's rollout."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,8 @@ from blender_addon.core.timeline import Timeline
 
 FPS = 60.0
 SITES = skeleton.CONTACT_INDICES
+# The predicted contact alone drives the locks (no paw is "touching" by its height).
+CONTACT_ONLY = dataclasses.replace(postprocess.DEFAULT_SETTINGS, touch_height=-1.0)
 
 
 def gliding(frames: int, speed: float, start=(0.0, 0.0, 0.0)):
@@ -59,7 +63,7 @@ def test_a_locked_paw_releases_without_a_jump():
     positions, rotations, root = gliding(frames, speed=0.1)
     contacts = np.zeros((frames, 4))
     contacts[:30] = 1.0
-    done = postprocess.post_process(positions, rotations, contacts, root)
+    done = postprocess.post_process(positions, rotations, contacts, root, settings=CONTACT_ONLY)
     for k, site in enumerate(SITES):
         paw = done.positions[:, site]
         step = np.linalg.norm(np.diff(paw, axis=0), axis=-1)
@@ -108,7 +112,7 @@ def test_a_landing_paw_comes_down_onto_its_lock_instead_of_skidding_in():
     positions, rotations = ik.solve_leg(positions, rotations, site, target)
     contacts = np.zeros((frames, 4))
     contacts[:, k] = np.clip((np.arange(frames) - 18) / 4, 0, 1)  # the contact lags the touch-down
-    done = postprocess.post_process(positions, rotations, contacts, root)
+    done = postprocess.post_process(positions, rotations, contacts, root, settings=CONTACT_ONLY)
     paw, before = done.positions[:, SITES[k]], positions[:, SITES[k]]
     step = np.linalg.norm(np.diff(paw, axis=0), axis=-1)
     assert step.max() <= np.linalg.norm(np.diff(before, axis=0), axis=-1).max() + 1e-6  # never faster than animated
@@ -120,6 +124,25 @@ def test_a_landing_paw_comes_down_onto_its_lock_instead_of_skidding_in():
     def slide(p):  # (Blender's horizontal is x, y) heights above the paw's resting height (1.5 cm)
         return metrics.sliding(axes.to_blender(p)[:, None], FPS, (p[:, None, 1] - start[1])).sum()
     assert slide(paw) < 0.5 * slide(before)
+
+
+def test_a_paw_skidding_on_the_ground_is_locked_whatever_the_predicted_contact():
+    """All four paws glide along the ground (1.5 cm up) at 0.8 m/s; the network says no contact."""
+    positions, rotations, root = gliding(60, speed=0.8)
+    no_contact = np.zeros((60, 4))
+    done = postprocess.post_process(positions, rotations, no_contact, root)
+    assert (done.lock_weight == 1.0).mean() > 0.3  # between steps (every max_drift of glide)
+    ignored = postprocess.post_process(positions, rotations, no_contact, root, settings=CONTACT_ONLY)
+    assert not ignored.lock_weight.any()
+
+    def slide(p):
+        sites = axes.to_blender(p[:, SITES])
+        return metrics.sliding(sites, FPS, p[:, SITES, 1] - root[:, None, 1]).sum(axis=1).mean()
+    assert slide(done.positions) < 0.3 * slide(positions)
+    lifted = positions.copy()
+    lifted[:, :, 1] += 0.05  # the same glide 5 cm higher is a swing, not a skid
+    assert not postprocess.post_process(lifted, rotations, no_contact, root).lock_weight.any()
+    assert_rigid(done.positions, done.rotations)
 
 
 def step_terrain(x, y):

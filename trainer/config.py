@@ -135,6 +135,9 @@ PRESETS = {
     "thesis": {},
     "fast": {"batch_size": 256, "learning_rate": 3e-4},   # CPU: ~2x the samples/s of batch 32
     "gpu": {"batch_size": 1024, "learning_rate": 5e-4},   # a GPU is idle at batch 32 (launch-bound)
+    # The shipped model: learns the change from a leaky copy of its input, on 8-frame rollouts
+    # (128 of them per batch), two cosine cycles.
+    "wolf": {"batch_size": 1024, "learning_rate": 5e-4, "carry_forward": 0.9, "rollout_steps": 8, "epochs": 30},
 }
 
 

@@ -10,7 +10,9 @@ world coordinates, and converted here through `axes` alone.
    hips instead, the pelvis and the spine pitch (half each, as the reference's 0.5 slerps) so the
    neck keeps its height above the ground under it, and every paw keeps its height above the
    ground under itself (swinging paws clear bumps, planted ones stand on the slope).
-2. Foot locking (`lock_paws`). Each paw's predicted contact is smoothed (a short centred moving
+2. Foot locking (`lock_paws`). Each paw's contact (the predicted one, or 1 while the paw is
+   within `touch_height` of the ground: the network's paws skid along the ground faster than
+   its contact rule allows, and those are the paws that must hold still) is smoothed (a short centred moving
    average) and thresholded with hysteresis. While it is high the paw end site is locked, on the
    ground height there (keeping its touch-down clearance up to `lock_clearance`). The bake is
    offline, so the locking looks ahead: a paw starts landing `land_before` before its contact
@@ -65,6 +67,10 @@ class Settings:
     max_stretch: float = 0.88        # ... or when its leg would stretch beyond this share of its reach
     step_min_extension: float = 0.6  # no step arc for a leg folded tighter than this share (sitting, lying)
     lock_clearance: float = 0.025    # a locked paw keeps its touch-down height above ground up to this
+    # A paw this low (fully below touch_height - touch_ramp) touches the ground whatever the
+    # predicted contact says: the network's paws skid along the ground, too fast for its contact rule.
+    touch_height: float = 0.03
+    touch_ramp: float = 0.01
     terrain_smoothing: float = 3 / 60  # Gaussian sigma (s) of the body's lift and pitch over time
     pelvis_share: float = 0.5        # share of the terrain pitch the pelvis takes (the spine the rest)
     ik_softness: float = 0.05        # share of a leg's reach over which targets near full stretch ease in
@@ -113,6 +119,12 @@ def smooth_contacts(contacts: np.ndarray, fps: float, settings: Settings = DEFAU
     padded = np.concatenate([np.repeat(contacts[:1], half, 0), contacts, np.repeat(contacts[-1:], width - 1 - half, 0)])
     cum = np.cumsum(np.concatenate([np.zeros((1,) + contacts.shape[1:]), padded]), axis=0)
     return (cum[width:] - cum[:-width]) / width
+
+
+def touching(sites: np.ndarray, ground: np.ndarray, settings: Settings = DEFAULT_SETTINGS) -> np.ndarray:
+    """(F, 4) in [0, 1]: how surely each paw site (F, 4, 3) touches the ground (F, 4) by its
+    height above it alone."""
+    return np.clip((settings.touch_height - (sites[..., 1] - ground)) / settings.touch_ramp, 0.0, 1.0)
 
 
 def _smoothstep(x: float) -> float:
@@ -320,7 +332,8 @@ def post_process(positions: np.ndarray, rotations: np.ndarray, contacts: np.ndar
         pos, rot, root = positions.copy(), rotations.copy(), root_position.copy()
         animated = pos[:, SITE_INDICES].copy()
         ground = np.repeat(root[:, 1:2], len(SITES), axis=1)
-    targets, weights = lock_paws(animated, ground, np.asarray(contacts, dtype=np.float64), pos[:, LEG_UPPER],
+    contacts = np.maximum(np.asarray(contacts, dtype=np.float64), touching(animated, ground, settings))
+    targets, weights = lock_paws(animated, ground, contacts, pos[:, LEG_UPPER],
                                  pos[:, SITE_INDICES] - pos[:, LEG_PAW], fps, settings)
     for k, site in enumerate(SITES):
         # Flat ground: only frames with a lock move; on terrain every paw follows the ground.
