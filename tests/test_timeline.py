@@ -7,7 +7,7 @@ from hypothesis import given, settings, strategies as st
 
 from blender_addon.core.errors import PathError
 from blender_addon.core.features import FPS, NUM_STYLES, STYLE_INDEX
-from blender_addon.core.timeline import Timeline, TimelineSample
+from blender_addon.core.timeline import HOLD_STYLE_LEAD, Timeline, TimelineSample
 
 MOVE, SIT, IDLE = STYLE_INDEX["move"], STYLE_INDEX["sit"], STYLE_INDEX["idle"]
 # A walk with a sharp turn, unequal spacing and some height.
@@ -369,3 +369,21 @@ def test_property_bad_input_only_ever_raises_path_error(coords, number, cyclic):
         except PathError:
             continue
         assert np.all(np.isfinite(tl.lut(10).position))
+
+
+def test_a_held_style_blends_in_just_before_the_point_and_out_just_after():
+    pts = np.array([[0.0, 0, 0], [0, -4, 0], [0, -8, 0], [0, -12, 0]])
+    styles = np.zeros((4, NUM_STYLES))
+    styles[:, MOVE] = 1.0
+    styles[1] = 0.0
+    styles[1, SIT] = 1.0
+    tl = Timeline(pts, styles, motion_time=[0, 3, 0, 0], time_interval=3.0)
+    arrive, depart = tl.arrival_times[1], tl.departure_times[1]
+    sit = lambda t: tl.sample(np.atleast_1d(t)).styles[:, SIT]  # noqa: E731
+    # Walking the 3 s segment in: no sitting until HOLD_STYLE_LEAD before the point.
+    assert np.all(sit(np.linspace(0, arrive - HOLD_STYLE_LEAD, 50)) < 1e-12)
+    assert 0.2 < sit(arrive - HOLD_STYLE_LEAD / 2)[0] < 0.8
+    np.testing.assert_allclose(sit(np.linspace(arrive, depart, 20)), 1.0, atol=1e-12)
+    # ... and up again within HOLD_STYLE_LEAD of leaving.
+    assert np.all(sit(np.linspace(depart + HOLD_STYLE_LEAD, tl.duration, 50)) < 1e-12)
+    assert np.abs(np.diff(tl.lut().styles, axis=0)).max() < 0.05  # still smooth at 60 Hz

@@ -12,7 +12,8 @@ is two knots with the same S). Time -> S is a monotone cubic (Fritsch-Carlson / 
 the knots: a hold is an exact stop at the point, speed eases to zero into it and back up out of
 it, is continuous elsewhere, and never overshoots (the reference's hold points made of duplicate
 spline points drifted ~7 % past the point and back). S -> position inverts the spline's arc
-length table. Styles go through the same kind of monotone cubic, per channel, in time.
+length table. Styles go through the same kind of monotone cubic, per channel, in time; into
+and out of a held point the change takes at most HOLD_STYLE_LEAD (walk to the point, then sit).
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ MAX_DURATION = 3600.0       # seconds for the whole path (one lap of a cyclic on
 SAMPLES_PER_SEGMENT = 64   # arc-length table resolution; the S -> position error is well under 1 mm/m
 DISTANCE_CREEP = 1e-9      # per segment, relative to the mean segment length (see Timeline)
 SPEED_WINDOW = 1.0         # seconds: `speed` is the path length covered over the next second
+HOLD_STYLE_LEAD = 0.6      # seconds: a held point's style blends in over at most this before it (and out after)
 # Facing when the path has no horizontal extent at all: the rig's rest facing (-Y), so nothing turns.
 REST_DIRECTION = np.array([0.0, -1.0])
 
@@ -149,13 +151,15 @@ class Timeline:
             raise PathError(f"The path lasts longer than the {MAX_DURATION:.0f} s (one hour) "
                             "that can be animated.")
         point_distance = self.arc_table.length[::SAMPLES_PER_SEGMENT][:n]
-        knot_value = np.column_stack([np.repeat(point_distance, 2), np.repeat(self.styles, 2, axis=0)])
+        knot_distance = np.repeat(point_distance, 2)
+        knot_styles = np.repeat(self.styles, 2, axis=0)
         if self.cyclic:
-            knot_value = np.vstack([knot_value, np.append(self.length, self.styles[0])])
+            knot_distance = np.append(knot_distance, self.length)
+            knot_styles = np.vstack([knot_styles, self.styles[:1]])
         # A zero hold (or one lost to rounding) gives two knots at one time; keep the later.
         keep = np.append(np.diff(knot_time) > 0, True)
-        self._distance_curve = _MonotoneCubic(knot_time[keep], knot_value[keep, :1], self.cyclic)
-        self._style_curve = _MonotoneCubic(knot_time[keep], knot_value[keep, 1:], self.cyclic)
+        self._distance_curve = _MonotoneCubic(knot_time[keep], knot_distance[keep, None], self.cyclic)
+        self._style_curve = _MonotoneCubic(*_hold_style_knots(knot_time, knot_styles, self.motion_time), self.cyclic)
 
         # Fallback facing where the spline's horizontal tangent vanishes (zero-length segments,
         # purely vertical ones): the nearest valid dense-sample tangent before (else after) it.
@@ -225,7 +229,7 @@ class Timeline:
         direction = np.column_stack([planar, np.zeros(len(times))])
         velocity = direction * self._distance_curve.rate(*knot)
         return TimelineSample(times, position, direction, velocity, np.maximum(speed, 0.0),
-                              _normalised(np.maximum(self._style_curve.value(*knot), 0.0)))
+                              _normalised(np.maximum(self._style_curve(local), 0.0)))
 
     def lut(self, fps: float = FPS) -> TimelineSample:
         """The timeline at t = k / fps for k = 0 .. ceil(duration * fps), end included (cached,
@@ -288,6 +292,35 @@ def _motion_times(values, n: int) -> np.ndarray:
     if len(bad):
         raise PathError(f"Control point {bad[0] + 1} has a motion time that is negative or not a finite number.")
     return t
+
+
+def _hold_style_knots(knot_time: np.ndarray, knot_styles: np.ndarray, motion_time: np.ndarray):
+    """The style curve's knots: the point knots, plus one per segment that leads into a held
+    point (the previous style lasts until HOLD_STYLE_LEAD before the arrival: walk there, then
+    sit) or out of one (the next style is reached HOLD_STYLE_LEAD after the departure: get up,
+    then walk), so a long segment is not walked half in the held style."""
+    times, values = [knot_time[0]], [knot_styles[0]]
+    n = len(motion_time)
+    for k in range((len(knot_time) - 1) // 2):  # segment k: departure of point k -> arrival of k + 1
+        depart, arrive = knot_time[2 * k + 1], knot_time[2 * k + 2]
+        before, after = knot_styles[2 * k + 1], knot_styles[2 * k + 2]
+        times.append(depart)
+        values.append(before)
+        if arrive - depart > HOLD_STYLE_LEAD and not np.array_equal(before, after):
+            if motion_time[(k + 1) % n] > 0:
+                times.append(arrive - HOLD_STYLE_LEAD)
+                values.append(before)
+            elif motion_time[k] > 0:
+                times.append(depart + HOLD_STYLE_LEAD)
+                values.append(after)
+        times.append(arrive)
+        values.append(after)
+    if len(knot_time) % 2 == 0:  # an open path ends with the last point's departure
+        times.append(knot_time[-1])
+        values.append(knot_styles[-1])
+    times, values = np.array(times), np.array(values)
+    keep = np.append(np.diff(times) > 0, True)  # as for the distance: of equal times, the later
+    return times[keep], values[keep]
 
 
 def _styles(styles, n: int) -> np.ndarray:
