@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from blender_addon.core import engine as engine_module
 from blender_addon.core.engine import load_engine, onnxruntime_available
 from blender_addon.core.errors import ModelError
-from blender_addon.core.features import (CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, GATING_INDICES, INPUT_DIM,
-                                         OUTPUT_DIM, SAMPLE_OFFSETS, carry_forward_matrix, contact_carry_matrix)
+from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, GATING_INDICES, INPUT_DIM,
+                                         OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS, carry_forward_matrix, contact_carry_matrix)
 from blender_addon.core.mann_model import (STAND_IN_TRAINED_ON, MannWeights, random_mann_weights,
                                            read_mann_weights, standard_metadata, validate_metadata,
                                            write_mann_onnx)
@@ -87,7 +87,12 @@ def per_sample_mann(w: MannWeights, x: np.ndarray) -> np.ndarray:
                 h = elu(h)
         contacts = [float(row[CONTACT_HEIGHT_INPUTS[k]] < 0.025 and np.linalg.norm(row[CONTACT_VELOCITY_INPUTS[k]]) < 1.0)
                     for k in range(4)]
-        rows.append(h * w.y_std + w.y_mean + row @ w.carry_w + np.array(contacts) @ w.contact_w)
+        y = h * w.y_std + w.y_mean + row @ w.carry_w + np.array(contacts) @ w.contact_w
+        for bone in range(27):  # each bone's forward and up vector scaled to length 1
+            for offset in (3, 6):
+                axis = slice(OUTPUT.bones.start + 12 * bone + offset, OUTPUT.bones.start + 12 * bone + offset + 3)
+                y[axis] /= np.linalg.norm(y[axis])
+        rows.append(y)
     return np.array(rows)
 
 
@@ -340,7 +345,9 @@ def test_engine_describes_its_model(stand_in_model, backend):
     weights, _ = read_mann_weights(stand_in_model)
     y = engine.run(inputs_near_mean(weights, 4).astype(np.float64))  # inputs are converted to float32
     assert y.dtype == np.float32
-    assert np.all(np.abs(y - weights.y_mean) < 0.01 * weights.y_std)
+    off_axes = AXIS_OTHER == 1  # the forward and up vectors come out scaled to length 1
+    assert np.all(np.abs(y - weights.y_mean)[:, off_axes] < 0.01 * weights.y_std[off_axes])
+    np.testing.assert_allclose(np.sqrt(np.square(y) @ AXIS_GROUPS), 1.0, rtol=1e-5)
     with pytest.raises(ValueError):
         engine.run(np.zeros(INPUT_DIM, np.float32))
 

@@ -163,3 +163,18 @@ def test_carry_forward_of_chosen_parts():
     assert not features.carry_forward_matrix(()).any()
     with pytest.raises(ValueError):
         features.carry_forward_matrix(("contacts",))
+
+
+def test_unit_axes_scales_every_forward_and_up_vector_and_nothing_else():
+    y = np.random.default_rng(6).normal(size=(3, features.OUTPUT_DIM)).astype(np.float32)
+    out = features.decode_output(features.unit_axes(y))
+    raw = features.decode_output(y)
+    for name in ("fwd", "up"):
+        np.testing.assert_allclose(np.linalg.norm(getattr(out.bones, name), axis=-1), 1.0, rtol=1e-5)
+        np.testing.assert_allclose(getattr(out.bones, name) * np.linalg.norm(getattr(raw.bones, name), axis=-1,
+                                                                             keepdims=True),
+                                   getattr(raw.bones, name), rtol=1e-5, atol=1e-6)
+    for name in ("pos", "vel"):
+        np.testing.assert_array_equal(getattr(out.bones, name), getattr(raw.bones, name))
+    np.testing.assert_array_equal(out.traj.pos, raw.traj.pos)
+    np.testing.assert_array_equal(out.contacts, raw.contacts)

@@ -19,7 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from blender_addon.core.features import (CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED, CONTACT_VELOCITY_INPUTS,
+from blender_addon.core.features import (AXIS_GROUPS, AXIS_MIN_NORM, CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS,
+                                         CONTACT_SPEED, CONTACT_VELOCITY_INPUTS,
                                          GATING_INDICES, INPUT_DIM, OUTPUT_DIM)
 from blender_addon.core.skeleton import CONTACT_SITES
 from blender_addon.core.mann_model import GATING_HIDDEN, NUM_LAYERS, MannWeights
@@ -45,6 +46,7 @@ class MANN(nn.Module):
         self.register_buffer("contact_w", torch.zeros(len(CONTACT_SITES), OUTPUT_DIM))
         self.register_buffer("contact_height_inputs", torch.as_tensor(CONTACT_HEIGHT_INPUTS), persistent=False)
         self.register_buffer("contact_velocity_inputs", torch.as_tensor(CONTACT_VELOCITY_INPUTS), persistent=False)
+        self.register_buffer("axis_groups", torch.as_tensor(AXIS_GROUPS), persistent=False)
         for l in range(NUM_LAYERS):
             g_in, g_out = self.gate_dims[l:l + 2]
             m_in, m_out = self.main_dims[l:l + 2]
@@ -120,8 +122,14 @@ class MANN(nn.Module):
 
     def forward_raw(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 516) raw inputs -> (N, 367) raw outputs: the exported graph's function."""
-        return (self(self.normalise(x)) * self.y_std + self.y_mean + x @ self.carry_w
-                + self.input_contacts(x) @ self.contact_w)
+        y = self(self.normalise(x)) * self.y_std + self.y_mean + x @ self.carry_w + self.input_contacts(x) @ self.contact_w
+        return unit_axes(y, self.axis_groups)
+
+
+def unit_axes(y: torch.Tensor, groups: torch.Tensor) -> torch.Tensor:
+    """features.unit_axes in torch: every bone's forward and up vector in y scaled to length 1."""
+    norm = (y.square() @ groups).clamp_min(AXIS_MIN_NORM ** 2).sqrt()
+    return y * ((1.0 / norm) @ groups.T + (1.0 - groups.sum(dim=1)))
 
 
 def unwrap(model: nn.Module) -> MANN:

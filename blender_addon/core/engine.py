@@ -13,7 +13,7 @@ import re
 import numpy as np
 
 from .errors import ModelError
-from .features import INPUT_DIM, input_contacts
+from .features import INPUT_DIM, input_contacts, unit_axes
 from .mann_model import (MannWeights, check_model_file, mann_weights_from_initializers, read_mann_file,
                          validate_metadata)
 
@@ -133,7 +133,7 @@ class NumpyEngine(Engine):
             h += blend @ biases
             if layer < 2:
                 h = _elu(h)
-        return h * w.y_std + w.y_mean + x @ w.carry_w + input_contacts(x) @ w.contact_w
+        return unit_axes(h * w.y_std + w.y_mean + x @ w.carry_w + input_contacts(x) @ w.contact_w)
 
 
 def load_engine(path: str | os.PathLike, threads: int = 1, backend: str = "auto") -> Engine:

@@ -157,6 +157,31 @@ def decode_output(y: np.ndarray) -> Output:
 CARRIED_PARTS = ("traj", "bones", "root")
 
 
+def _axis_groups() -> np.ndarray:
+    """(367, 54) 0/1: column j of the output belongs to unit axis vector g (each bone's forward
+    and up, in bone order)."""
+    groups = np.zeros((OUTPUT_DIM, 2 * NUM_BONES), np.float32)
+    for bone in range(NUM_BONES):
+        for a, offset in enumerate((3, 6)):  # forward, up within the bone's 12
+            start = OUTPUT.bones.start + BONE_WIDTH * bone + offset
+            groups[start:start + 3, 2 * bone + a] = 1.0
+    return groups
+
+
+# The output's unit axis vectors: y * (1 / |axis| @ AXIS_GROUPS.T + AXIS_OTHER) scales each
+# forward and up vector to length 1 and leaves every other column alone.
+AXIS_GROUPS = _axis_groups()
+AXIS_OTHER = (1.0 - AXIS_GROUPS.sum(axis=1)).astype(np.float32)  # (367,) 1 off the axis vectors
+AXIS_MIN_NORM = 1e-6
+
+
+def unit_axes(y: np.ndarray) -> np.ndarray:
+    """(..., 367) outputs with every bone's forward and up vector scaled to length 1, as the
+    model graph computes it (a predicted rotation is a pair of unit vectors)."""
+    norm = np.sqrt(np.maximum(np.square(y) @ AXIS_GROUPS, AXIS_MIN_NORM ** 2))
+    return (y * ((1.0 / norm) @ AXIS_GROUPS.T + AXIS_OTHER)).astype(y.dtype, copy=False)
+
+
 # A paw touches the ground while its end site is below CONTACT_HEIGHT above the ground and
 # slower than CONTACT_SPEED: the trainer's contact labels, and the contact state of an input.
 CONTACT_HEIGHT = 0.025  # m

@@ -13,6 +13,7 @@ Forward pass (REFERENCE_IMPL.md §3.7, §4.1), with x the raw (N, 516) input:
     h  = sum_e w[:, e] * (h @ A_l[e]) + w @ expert{l}_b      for l = 0, 1, 2, ELU after 0 and 1
     y  = h * y_std + y_mean + x @ carry_w                    (N, 367)
          + features.input_contacts(x) @ contact_w
+    y  = features.unit_axes(y)                               every bone's forward, up: length 1
 (carry_w and contact_w are zero unless the model learns the change from its input.)
 This equals MANN's per-sample blended weights W_l = sum_e w_e A_l[e]. All experts
 of a layer are stored side by side as expert{l}_w, shape (in, E * out), column
@@ -27,7 +28,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from .errors import ModelError
-from .features import (CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED, CONTACT_VELOCITY_INPUTS, FPS,
+from .features import (AXIS_GROUPS, AXIS_MIN_NORM, AXIS_OTHER, CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED, CONTACT_VELOCITY_INPUTS, FPS,
                        GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM, SAMPLE_OFFSETS, STYLE_NAMES)
 from .onnx_format import FLOAT, Node, OnnxFormatError, ValueInfo, read_model, write_model
 from .skeleton import BONE_NAMES, CONTACT_SITES
@@ -237,7 +238,9 @@ def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]
                  "contact_height_inputs": CONTACT_HEIGHT_INPUTS.astype(np.int64),
                  "contact_velocity_inputs": CONTACT_VELOCITY_INPUTS.astype(np.int64),
                  "contact_height": np.array([CONTACT_HEIGHT], np.float32),
-                 "contact_speed_sq": np.array([CONTACT_SPEED ** 2], np.float32)}
+                 "contact_speed_sq": np.array([CONTACT_SPEED ** 2], np.float32),
+                 "axis_groups": AXIS_GROUPS, "axis_groups_t": np.ascontiguousarray(AXIS_GROUPS.T),
+                 "axis_other": AXIS_OTHER, "axis_min_norm_sq": np.array([AXIS_MIN_NORM ** 2], np.float32)}
     nodes = [
         Node("Sub", ["x", "x_mean"], ["x_centred"], "normalise_sub"),
         Node("Div", ["x_centred", "x_std"], ["xn"], "normalise_div"),
@@ -286,7 +289,16 @@ def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]
               Node("And", ["site_low", "site_slow"], ["site_contact"], "site_contact"),
               Node("Cast", ["site_contact"], ["input_contacts"], "input_contacts", {"to": FLOAT}),
               Node("MatMul", ["input_contacts", "contact_w"], ["y_contacts"], "carry_contacts"),
-              Node("Add", ["y_moved", "y_contacts"], ["y"], "add_contacts")]
+              Node("Add", ["y_moved", "y_contacts"], ["y_free"], "add_contacts"),
+              # features.unit_axes: every bone's forward and up vector scaled to length 1.
+              Node("Mul", ["y_free", "y_free"], ["y_sq"], "axes_sq"),
+              Node("MatMul", ["y_sq", "axis_groups"], ["axis_norm_sq"], "axis_norm_sq"),
+              Node("Max", ["axis_norm_sq", "axis_min_norm_sq"], ["axis_norm_sq_safe"], "axis_norm_floor"),
+              Node("Sqrt", ["axis_norm_sq_safe"], ["axis_norm"], "axis_norm"),
+              Node("Reciprocal", ["axis_norm"], ["axis_inverse"], "axis_inverse"),
+              Node("MatMul", ["axis_inverse", "axis_groups_t"], ["axis_scale_on"], "axis_scale_spread"),
+              Node("Add", ["axis_scale_on", "axis_other"], ["axis_scale"], "axis_scale"),
+              Node("Mul", ["y_free", "axis_scale"], ["y"], "unit_axes")]
     arrays = {name: np.asarray(v, np.int64 if name == "gating_indices" else np.float32)
               for name, v in weights.arrays().items()}
     return nodes, {**arrays, **constants}
