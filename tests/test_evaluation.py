@@ -22,14 +22,11 @@ from blender_addon.core.model_files import BUNDLED_MODEL
 ROOT = Path(__file__).resolve().parents[1]
 
 # Checks the bundled model misses today: id -> the measured figure (the reason shown by pytest).
-# Measured with the shipped blender_addon/models/mann_wolf.onnx (10 epochs, validation loss 0.1174).
+# Measured with the shipped blender_addon/models/mann_wolf.onnx (preset wolf, 30 epochs).
 KNOWN_MISSES: dict[str, str] = {
-    "path_deviation:figure_eight_canter": "mean path deviation 64.1 cm at ~4 m/s (target 9 cm): it lags and cuts inside",
-    "timing:figure_eight_canter": "the hips pass 96 cm from point 3 (never within 50 cm)",
-    "timing:stand_up": "the hips come within 25 cm of the stand point 3.2 s late (it rears up ~40 cm short)",
-    "hold:stand_up": "the hips stay within 30 cm of the stand point for 0% of the hold",
-    "foot_sliding": "0.252 m/s with post-processing (1.109 without), target 0.15; the canter figure eight alone 1.54",
-    "stability": "the network's hips spike to 5 m above the ground for a few frames while sitting",
+    "path_deviation:figure_eight_canter": "mean path deviation 28.5 cm at ~4 m/s (target 9 cm): it runs slower "
+                                          "(3.6 m/s) and cuts inside",
+    "timing:figure_eight_canter": "the hips pass 69 cm from point 3 (never within 50 cm)",
 }
 
 

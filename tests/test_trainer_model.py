@@ -464,3 +464,18 @@ def test_rollout_training_lowers_the_loss(tmp_path):
     with pytest.raises(DatasetError) as too_long:
         train(tiny_config(rollout_steps=32), write_dataset(tmp_path / "random.npz"), tmp_path / "bad", resume=False)
     assert one_sentence(too_long.value) and not (tmp_path / "bad").exists()
+
+
+def test_the_yardstick_floors_a_column_nearly_constant_on_the_evaluated_frames():
+    from trainer.evaluate import FLOOR_SHARE, output_scale
+    from blender_addon.core.features import output_quantities
+    rng = np.random.default_rng(8)
+    Y = rng.normal(0, 1, (500, OUTPUT_DIM))
+    fwd = np.flatnonzero(output_quantities() == "bone_fwd")
+    Y[:, fwd[0]] *= 1e-4  # one forward component barely moves on these clips
+    Y[:, OUTPUT.contacts] = 0.0  # and the contacts never change
+    scale = output_scale(Y)
+    pooled = np.sqrt(np.mean(np.square(Y[:, fwd].std(axis=0))))
+    assert scale[fwd[0]] == pytest.approx(FLOOR_SHARE * pooled)
+    np.testing.assert_allclose(scale[fwd[1:]], Y[:, fwd[1:]].std(axis=0))
+    assert np.all(scale[OUTPUT.contacts] == 1.0)

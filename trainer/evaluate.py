@@ -1,11 +1,12 @@
 """One-step error of a model file next to a no-learning baseline (no torch needed).
 
 NMSE = mean over frames and the 367 outputs of ((prediction - Y) / s)^2, where s
-is the per-column population std of Y over the *evaluated* frames (flat columns:
-1). That scale depends only on the data, not on the model, so any two models
-(and the baseline) are scored on the same clips by the same yardstick; 1.0 is
-what always predicting the clips' mean output would score. Per-style figures
-use the same s, computed over all evaluated frames.
+is the per-column population std of Y over the *evaluated* frames, floored at a
+tenth of the pooled std of the columns of its quantity (`output_scale`). That
+scale depends only on the data, not on the model, so any two models (and the
+baseline) are scored on the same clips by the same yardstick; about 1.0 is what
+always predicting the clips' mean output would score. Per-style figures use the
+same s, computed over all evaluated frames.
 
 The baseline carries the input forward: the input's bone features as the next
 pose, the input's trajectory samples 6..11 as the future samples, the root
@@ -20,9 +21,12 @@ import numpy as np
 
 from blender_addon.core.engine import load_engine
 from blender_addon.core.features import (INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
-                                         carry_forward_matrix, contact_carry_matrix, input_contacts)
+                                         carry_forward_matrix, contact_carry_matrix, input_contacts,
+                                         output_quantities)
 from .config import MIN_STD
 from .dataset import DatasetError
+
+FLOOR_SHARE = 0.1  # of the pooled std of an output's quantity: no column weighs over 100x its kind
 
 
 
@@ -30,6 +34,22 @@ def baseline_prediction(X: np.ndarray) -> np.ndarray:
     """The carry-forward prediction (N, 367) for raw inputs X (N, 516)."""
     X = np.asarray(X, np.float32)
     return X @ carry_forward_matrix() + input_contacts(X) @ contact_carry_matrix()
+
+
+def output_scale(Y: np.ndarray) -> np.ndarray:
+    """(367,) the yardstick: each output's std over the evaluated frames, but at least
+    FLOOR_SHARE of the pooled (root mean square) std of the outputs of its quantity
+    (features.output_quantities). Without the floor a column nearly constant on the evaluated
+    clips (a tail's forward y varies by 0.0008 on the real validation clips: 0.05 degrees)
+    outweighs all the rest by its own tiny spread. Flat quantities (std below MIN_STD) count 1."""
+    std = np.asarray(Y, np.float64).std(axis=0)
+    quantity = output_quantities()
+    pooled = np.zeros_like(std)
+    for name in np.unique(quantity):
+        columns = quantity == name
+        pooled[columns] = np.sqrt(np.mean(np.square(std[columns])))
+    scale = np.maximum(std, FLOOR_SHARE * pooled)
+    return np.where(scale < MIN_STD, 1.0, scale)
 
 
 def _scores(err_model: np.ndarray, err_base: np.ndarray) -> dict:
@@ -54,8 +74,7 @@ def evaluate(model_path: str | os.PathLike, X: np.ndarray, Y: np.ndarray, styles
 
     engine = load_engine(model_path, threads=threads, backend=backend)
     predicted = np.concatenate([engine.run(X[i:i + batch_size]) for i in range(0, len(X), batch_size)])
-    std = Y.std(axis=0, dtype=np.float64)
-    scale = np.where(std < MIN_STD, 1.0, std)
+    scale = output_scale(Y)
 
     def squared(pred):  # (N, 367) normalised squared errors
         return np.square((pred.astype(np.float64) - Y) / scale)
@@ -63,7 +82,8 @@ def evaluate(model_path: str | os.PathLike, X: np.ndarray, Y: np.ndarray, styles
     row_model, row_base = sq_model.mean(axis=1), sq_base.mean(axis=1)
     style = styles.argmax(axis=1)
     report = {"model": os.path.basename(os.fspath(model_path)),
-              "normalisation": "per-output std of Y over the evaluated frames",
+              "normalisation": (f"per-output std of Y over the evaluated frames, at least {FLOOR_SHARE} of "
+                                "the pooled std of the outputs of its quantity"),
               "overall": _scores(row_model, row_base),
               "per_style": {name: _scores(row_model[style == s], row_base[style == s])
                             for s, name in enumerate(STYLE_NAMES) if (style == s).any()},

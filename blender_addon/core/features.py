@@ -236,6 +236,15 @@ def carry_forward_matrix(parts=CARRIED_PARTS) -> np.ndarray:
     return matrix
 
 
+def output_quantities() -> np.ndarray:
+    """(367,) the quantity each output column measures (one unit, one kind of thing): traj_pos,
+    traj_dir, traj_vel, bone_pos, bone_fwd, bone_up, bone_vel, root_move, root_turn, contact."""
+    traj = np.repeat(["traj_pos", "traj_dir", "traj_vel"], 2)
+    bones = np.repeat(["bone_pos", "bone_fwd", "bone_up", "bone_vel"], 3)
+    return np.concatenate([np.tile(traj, NUM_FUTURE_SAMPLES), np.tile(bones, NUM_BONES),
+                           ["root_move", "root_turn", "root_move"], np.repeat("contact", len(CONTACT_SITES))])
+
+
 def input_names() -> list[str]:
     """Human-readable name of every input column (for plots, statistics and debugging)."""
     names = [f"traj{k}.{f}" for k in range(NUM_SAMPLES)
