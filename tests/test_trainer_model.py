@@ -479,3 +479,32 @@ def test_the_yardstick_floors_a_column_nearly_constant_on_the_evaluated_frames()
     assert scale[fwd[0]] == pytest.approx(FLOOR_SHARE * pooled)
     np.testing.assert_allclose(scale[fwd[1:]], Y[:, fwd[1:]].std(axis=0))
     assert np.all(scale[OUTPUT.contacts] == 1.0)
+
+
+def test_style_balance_draws_rare_styles_more_often():
+    from trainer.train import style_weights
+    styles = np.eye(NUM_STYLES, dtype=np.float32)[[1] * 90 + [4] * 10]  # 90 % move, 10 % stand
+    assert np.all(style_weights(styles, 0.0) == 1.0)
+    w = style_weights(styles, 0.5)
+    stand_share = w[90:].sum() / w.sum()
+    assert stand_share == pytest.approx(np.sqrt(0.1) / (np.sqrt(0.1) + np.sqrt(0.9)))  # 0.25 instead of 0.1
+
+
+def test_fine_tuning_starts_from_a_checkpoint_of_the_same_data_only(trained, dataset, tmp_path):
+    out, _ = trained
+    source = load_checkpoint(out / "last.pt")
+    summary = train(tiny_config(carry_forward=1.0, epochs=1, learning_rate=1e-9, weight_decay=0.0,
+                                init_from=str(out / "last.pt")),
+                    dataset, tmp_path / "tuned", resume=False)
+    tuned = load_checkpoint(tmp_path / "tuned" / "last.pt")
+    # With a vanishing learning rate the fine-tuned weights are the source's (MANN's init is not).
+    for name in ("expert0_w", "gate2_w"):
+        assert torch.allclose(tuned["model"][name], source["model"][name], atol=1e-5)
+    assert summary["val_loss"] == pytest.approx(source["val_loss"], rel=1e-3)
+    with pytest.raises(ConfigError) as other_skip:
+        train(tiny_config(carry_forward=0.5, epochs=1, init_from=str(out / "last.pt")), dataset, tmp_path / "bad",
+              resume=False)
+    assert one_sentence(other_skip.value)
+    with pytest.raises(CheckpointError):
+        train(tiny_config(carry_forward=1.0, epochs=1, init_from=str(tmp_path / "none.pt")), dataset,
+              tmp_path / "bad2", resume=False)

@@ -62,6 +62,13 @@ class TrainConfig:
     # back-propagates through the steps, so the model learns to correct its own drift, as it
     # must at run time. 1 = one step ahead from the mocap (teacher forcing, the thesis).
     rollout_steps: int = 1
+    # Draw a training window in proportion to (share of its style in the training rows) ** -x:
+    # 0 draws every window alike; 0.5 draws standing on the hind legs (under 2 % of the data)
+    # about 5x as often as its share. Epochs keep their length.
+    style_balance: float = 0.0
+    # Start from this checkpoint's weights (fine-tuning; a fresh optimiser and schedule). It must
+    # have been trained on the same dataset and split with the same skip; empty: MANN's init.
+    init_from: str = ""
     # optimisation
     epochs: int = 150                    # = 10 + 20 + 40 + 80: ends at the bottom of the 4th cosine cycle
     batch_size: int = 32                 # global: split across DDP processes
@@ -100,6 +107,7 @@ class TrainConfig:
         need(self.input_noise >= 0, f"input_noise must not be negative, not {self.input_noise}.")
         need(1 <= self.rollout_steps <= self.batch_size,
              f"rollout_steps must be between 1 and batch_size ({self.batch_size}), not {self.rollout_steps}.")
+        need(self.style_balance >= 0, f"style_balance must not be negative, not {self.style_balance}.")
         need(self.epochs >= 1, f"epochs must be at least 1, not {self.epochs}.")
         need(self.batch_size >= 1, f"batch_size must be at least 1, not {self.batch_size}.")
         need(self.learning_rate > 0, f"learning_rate must be positive, not {self.learning_rate}.")

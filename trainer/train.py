@@ -224,6 +224,27 @@ def rollout_starts(continues: np.ndarray, steps: int) -> np.ndarray:
     return first[runs[first + steps - 1] - runs[first] == steps - 1]
 
 
+def style_weights(styles: np.ndarray, balance: float) -> np.ndarray:
+    """(N,) float64 drawing weights of rows with these (N, 9) style weights: each row's
+    (argmax) style's share of the rows to the power -balance."""
+    style = styles.argmax(axis=1)
+    share = np.bincount(style, minlength=NUM_STYLES) / max(len(style), 1)
+    return np.power(share[style], -balance) if len(style) else np.zeros(0)
+
+
+def initial_weights(model: MANN, path: str) -> None:
+    """Load a checkpoint's weights into a freshly built model that must match it: the same
+    normalisation (so the same dataset and split) and the same skip."""
+    source = load_checkpoint(path)["model"]
+    for name in ("x_mean", "x_std", "y_mean", "y_std", "carry_w", "contact_w"):
+        mine = getattr(model, name).cpu()
+        theirs = source.get(name, torch.zeros_like(mine))
+        if theirs.shape != mine.shape or not torch.allclose(theirs, mine, rtol=1e-5, atol=1e-6):
+            raise ConfigError(f"'{path}' was trained with another {name} (dataset, split or carry_forward); "
+                              "fine-tune only from a checkpoint of the same data and skip.")
+    model.load_checkpoint_state(source)
+
+
 class PoseFeedback:
     """The next normalised input of a rollout as the run-time loop builds it: the mocap's
     trajectory (the authored control stands in for it), and the pose the network predicted,
@@ -327,6 +348,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise ConfigError(f"batch_size // rollout_steps = {windows} rollouts per batch do not split evenly "
                           f"over {dist.world} processes.")
     starts = rollout_starts(data.continues()[train_rows], config.rollout_steps)
+    start_weights = torch.from_numpy(style_weights(data.styles[train_rows][starts], config.style_balance))
     if len(starts) < batches * windows:
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
@@ -346,6 +368,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     model.to(device)
     optimiser, scheduler = make_optimiser(model, config, batches)
     metrics, best, start = [], {"epoch": 0, "loss": math.inf}, 0
+    if config.init_from and not ckpt:
+        initial_weights(model, config.init_from)
     if ckpt:
         model.load_checkpoint_state(ckpt["model"])
         optimiser.load_state_dict(ckpt["optimizer"])  # moves its state to the parameters' device
@@ -379,9 +403,11 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     local_batch = config.batch_size // dist.world
     for epoch in range(start, config.epochs):
         torch.manual_seed(epoch_seed(config.seed, epoch, dist.rank))  # dropout masks
-        order = torch.randperm(len(starts), generator=torch.Generator().manual_seed(epoch_seed(config.seed, epoch)))
+        shuffle = torch.Generator().manual_seed(epoch_seed(config.seed, epoch))
+        order = (torch.randperm(len(starts), generator=shuffle)[:batches * windows] if config.style_balance == 0 else
+                 torch.multinomial(start_weights, batches * windows, replacement=True, generator=shuffle))
         # Every rank draws the same order and takes its own share of each global batch.
-        order = torch.from_numpy(starts)[order[:batches * windows]].view(batches, windows)[:, dist.rank::dist.world]
+        order = torch.from_numpy(starts)[order].view(batches, windows)[:, dist.rank::dist.world]
         order = order.to(device)
         net.train()
         loss_sum = torch.zeros((), device=device)
