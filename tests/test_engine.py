@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from blender_addon.core import engine as engine_module
 from blender_addon.core.engine import load_engine, onnxruntime_available
 from blender_addon.core.errors import ModelError
-from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, GATING_INDICES, INPUT_DIM,
-                                         OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS, carry_forward_matrix, contact_carry_matrix)
+from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,
+                                         GATING_INDICES, INPUT_DIM, OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS,
+                                         carry_forward_matrix, contact_carry_matrix)
 from blender_addon.core.mann_model import (STAND_IN_TRAINED_ON, MannWeights, random_mann_weights,
                                            read_mann_weights, standard_metadata, validate_metadata,
                                            write_mann_onnx)

@@ -26,8 +26,8 @@ from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError, 
 from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
-from trainer.train import (MODEL_CARRIED_PARTS, PoseFeedback, load_checkpoint, model_from_checkpoint, normalisation,  # noqa: E402
-                           rollout_starts, train)
+from trainer.train import (MODEL_CARRIED_PARTS, fed_back_input, load_checkpoint,  # noqa: E402
+                           model_from_checkpoint, normalisation, rollout_starts, train)
 
 GROUPS = 6
 
@@ -446,11 +446,14 @@ def test_pose_feedback_of_a_perfect_prediction_is_the_next_input(tmp_path):
     stats = normalisation(data.X, data.Y - data.X @ carry)
     norm_x = torch.from_numpy((data.X - stats["x_mean"]) / stats["x_std"])
     perfect = torch.from_numpy((data.Y - data.X @ carry - stats["y_mean"]) / stats["y_std"])
-    fed = PoseFeedback(stats, carry, "cpu")(norm_x[1:], norm_x[:-1], perfect[:-1])
+    model = MANN(experts=2, hidden=8)  # only its statistics and skip are used
+    model.set_normalisation(**stats)
+    model.set_carry_forward(carry, np.zeros((len(CONTACT_SITES), OUTPUT_DIM)))
+    fed = fed_back_input(model, norm_x[1:], norm_x[:-1], perfect[:-1])
     assert torch.allclose(fed, norm_x[1:], atol=1e-4)
     moved = perfect[:-1].clone()
     moved[:, OUTPUT.bones.start] += 1.0  # the first bone's predicted x position, one std off
-    fed = PoseFeedback(stats, carry, "cpu")(norm_x[1:], norm_x[:-1], moved)
+    fed = fed_back_input(model, norm_x[1:], norm_x[:-1], moved)
     changed = (fed - norm_x[1:]).abs().max(dim=0).values > 1e-4
     assert changed.nonzero().flatten().tolist() == [INPUT.bones.start]
 

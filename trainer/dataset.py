@@ -25,8 +25,8 @@ from blender_addon.core.control_signal import ground3, root_matrix, to_local, ya
 from blender_addon.core.errors import MannError
 from blender_addon.core.features import (BoneState, FPS, NUM_FUTURE_SAMPLES, NUM_SAMPLES, NUM_STYLES, Output,
                                          ROOT_SAMPLE, SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, BUFFER_ROOT, Trajectory,
-                                         encode_input, encode_output, CONTACT_HEIGHT, CONTACT_SPEED, INPUT, INPUT_DIM, OUTPUT,
-                                         OUTPUT_DIM)
+                                         encode_input, encode_output, CONTACT_HEIGHT, CONTACT_SPEED, INPUT,
+                                         INPUT_DIM, OUTPUT, OUTPUT_DIM)
 from blender_addon.core.skeleton import CONTACT_INDICES
 
 from .clip import Clip, mirror_clip, root_trajectory, root_velocity

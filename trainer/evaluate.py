@@ -29,7 +29,6 @@ from .dataset import DatasetError
 FLOOR_SHARE = 0.1  # of the pooled std of an output's quantity: no column weighs over 100x its kind
 
 
-
 def baseline_prediction(X: np.ndarray) -> np.ndarray:
     """The carry-forward prediction (N, 367) for raw inputs X (N, 516)."""
     X = np.asarray(X, np.float32)

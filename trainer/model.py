@@ -8,7 +8,7 @@ model file, and `to_mann_weights` / `from_mann_weights` are plain copies.
 
 `forward` maps normalised inputs to normalised outputs (what is trained: with
 `carry_w` set, the change from the carried-forward input); `forward_raw` wraps it
-in the normalisation and adds `x @ carry_w`, as the exported graph does.
+in the normalisation and adds the skips, as the exported graph does.
 """
 from __future__ import annotations
 
@@ -71,10 +71,9 @@ class MANN(nn.Module):
             getattr(self, f"expert{l}_b").zero_()
 
     @torch.no_grad()
-    def set_carry_forward(self, matrix, contacts=None) -> None:
+    def set_carry_forward(self, matrix, contacts) -> None:
         self.carry_w.copy_(torch.as_tensor(np.asarray(matrix), dtype=torch.float32))
-        if contacts is not None:
-            self.contact_w.copy_(torch.as_tensor(np.asarray(contacts), dtype=torch.float32))
+        self.contact_w.copy_(torch.as_tensor(np.asarray(contacts), dtype=torch.float32))
 
     @torch.no_grad()
     def set_normalisation(self, x_mean, x_std, y_mean, y_std) -> None:
@@ -120,10 +119,15 @@ class MANN(nn.Module):
         slow = x[:, self.contact_velocity_inputs].square().sum(dim=-1) < CONTACT_SPEED ** 2
         return (low & slow).to(x.dtype)
 
+    def raw_output(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """The raw outputs (N, 367) for raw inputs x (N, 516) whose normalised network output
+        is h: denormalised, the skips added, the axis vectors of unit length."""
+        y = h * self.y_std + self.y_mean + x @ self.carry_w + self.input_contacts(x) @ self.contact_w
+        return unit_axes(y, self.axis_groups)
+
     def forward_raw(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 516) raw inputs -> (N, 367) raw outputs: the exported graph's function."""
-        y = self(self.normalise(x)) * self.y_std + self.y_mean + x @ self.carry_w + self.input_contacts(x) @ self.contact_w
-        return unit_axes(y, self.axis_groups)
+        return self.raw_output(x, self(self.normalise(x)))
 
 
 def unit_axes(y: torch.Tensor, groups: torch.Tensor) -> torch.Tensor:

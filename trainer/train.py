@@ -30,7 +30,7 @@ import torch.distributed as torch_dist
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
+from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts)
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError
@@ -245,26 +245,17 @@ def initial_weights(model: MANN, path: str) -> None:
     model.load_checkpoint_state(source)
 
 
-class PoseFeedback:
+def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
     """The next normalised input of a rollout as the run-time loop builds it: the mocap's
-    trajectory (the authored control stands in for it), and the pose the network predicted,
-    with forward and up vectors renormalised. (The loop also averages the predicted
-    positions with the velocity-integrated previous ones; leaving that out here trains the
-    network on a harsher feedback than it gets.)"""
-
-    def __init__(self, stats: dict[str, np.ndarray], carry: np.ndarray, device):
-        tensor = lambda a: torch.from_numpy(np.asarray(a, np.float32)).to(device)
-        self.x_mean, self.x_std = tensor(stats["x_mean"]), tensor(stats["x_std"])
-        self.y_mean, self.y_std = tensor(stats["y_mean"]), tensor(stats["y_std"])
-        self.carry = tensor(carry)
-        assert INPUT.bones.stop == INPUT_DIM  # the pose is the input's last block
-
-    def __call__(self, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
-        raw = prediction * self.y_std + self.y_mean + (x * self.x_std + self.x_mean) @ self.carry
-        pos, fwd, up, vel = raw[:, OUTPUT.bones].reshape(len(x), NUM_BONES, 4, 3).unbind(2)
-        pose = torch.stack([pos, F.normalize(fwd, dim=-1), F.normalize(up, dim=-1), vel], 2).reshape(len(x), -1)
-        pose = (pose - self.x_mean[INPUT.bones]) / self.x_std[INPUT.bones]
-        return torch.cat([x_next[:, :INPUT.bones.start], pose], 1)
+    trajectory (x_next's; the authored control stands in for it) and the pose the network
+    predicted (`prediction`, its normalised output for the normalised input x) as the model
+    file outputs it. (The loop also averages the predicted positions with the
+    velocity-integrated previous ones; leaving that out here trains the network on a harsher
+    feedback than it gets.)"""
+    assert INPUT.bones.stop == INPUT_DIM  # the pose is the input's last block
+    raw = model.raw_output(x * model.x_std + model.x_mean, prediction)
+    pose = (raw[:, OUTPUT.bones] - model.x_mean[INPUT.bones]) / model.x_std[INPUT.bones]
+    return torch.cat([x_next[:, :INPUT.bones.start], pose], 1)
 
 
 # --------------------------------------------------------------------------- training
@@ -389,7 +380,11 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     val_style = torch.from_numpy(data.styles[val_rows].argmax(axis=1)).to(device)
     # How normalised input noise moves the normalised target through the carry-forward skip.
     noise_to_target = torch.from_numpy(stats["x_std"][:, None] * carry / stats["y_std"][None, :]).to(device)
-    feedback = PoseFeedback(stats, carry, device)
+
+    def moved_target(rows, x):
+        """The data's target, moved through the carry-forward skip by how far x (noisy, or fed
+        back) is from the data's input."""
+        return y_train[rows] - (x - x_train[rows]) @ noise_to_target
     dataset_info = {"rows": data.rows, "groups": data.group_names.tolist()}
     del data, targets  # the raw arrays are no longer needed
 
@@ -417,19 +412,17 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         began = time.perf_counter()
         for b in range(batches):
             rows = order[b]
-            x, y = x_train[rows], y_train[rows]
+            x = x_train[rows]
             if config.input_noise > 0:
-                noise = config.input_noise * torch.randn_like(x)
-                x, y = x + noise, y - noise @ noise_to_target
+                x = x + config.input_noise * torch.randn_like(x)
             prediction = net(x)
-            loss = scaled_mse(prediction, y, loss_scale)
+            target = moved_target(rows, x) if config.input_noise > 0 else y_train[rows]
+            loss = scaled_mse(prediction, target, loss_scale)
             for step in range(1, config.rollout_steps):
                 rows = rows + 1
-                x = feedback(x_train[rows], x, prediction)
+                x = fed_back_input(model, x_train[rows], x, prediction)
                 prediction = net(x)
-                # The data's target, moved through the carry-forward skip by how far the
-                # fed-back pose is from the data's.
-                loss = loss + scaled_mse(prediction, y_train[rows] - (x - x_train[rows]) @ noise_to_target, loss_scale)
+                loss = loss + scaled_mse(prediction, moved_target(rows, x), loss_scale)
             loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -443,7 +436,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         bar.close()
         train_loss = float(dist.sum(loss_sum.double()).item() / (batches * dist.world))  # .item() syncs a GPU
         seconds = time.perf_counter() - began  # training only, not validation
-        val_loss, per_style = validation_losses(model, x_val, y_val, val_style, config.eval_batch_size, dist, loss_scale)
+        val_loss, per_style = validation_losses(model, x_val, y_val, val_style, config.eval_batch_size, dist,
+                                                loss_scale)
         row = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
                "learning_rate": float(last_lr),  # of the epoch's last batch (the next may restart)
                "samples_per_s": batches * config.batch_size / seconds, "seconds": seconds,

@@ -28,8 +28,9 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from .errors import ModelError
-from .features import (AXIS_GROUPS, AXIS_MIN_NORM, AXIS_OTHER, CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED, CONTACT_VELOCITY_INPUTS, FPS,
-                       GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM, SAMPLE_OFFSETS, STYLE_NAMES)
+from .features import (AXIS_GROUPS, AXIS_MIN_NORM, AXIS_OTHER, CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED,
+                       CONTACT_VELOCITY_INPUTS, FPS, GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM,
+                       SAMPLE_OFFSETS, STYLE_NAMES)
 from .onnx_format import FLOAT, Node, OnnxFormatError, ValueInfo, read_model, write_model
 from .skeleton import BONE_NAMES, CONTACT_SITES
 
