@@ -92,8 +92,10 @@ class Distributed:
             torch_dist.all_reduce(tensor)
         return tensor
 
-    def close(self) -> None:
+    def close(self, wait_for_all: bool = True) -> None:
         if self._owned:
+            if wait_for_all:  # a rank tearing gloo down while rank 0 still writes checkpoints can abort
+                torch_dist.barrier()
             torch_dist.destroy_process_group()
             self._owned = False
 
@@ -302,9 +304,12 @@ def train(config: TrainConfig, dataset_path: str | os.PathLike, out_dir: str | o
     config = config.validate()
     dist = Distributed()
     try:
-        return _train(config, dataset_path, Path(out_dir or config.out_dir), resume, dist)
-    finally:
-        dist.close()
+        summary = _train(config, dataset_path, Path(out_dir or config.out_dir), resume, dist)
+    except BaseException:
+        dist.close(wait_for_all=False)  # the other ranks may never reach a barrier
+        raise
+    dist.close()
+    return summary
 
 
 def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Distributed) -> dict:
