@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from blender_addon.core import axes, skeleton
-from blender_addon.core.control_signal import normalise_styles, style_gate
+from blender_addon.core.control_signal import POS, VEL, AuthoredSignal, normalise_styles, style_gate
 from blender_addon.core.engine import load_engine
 from blender_addon.core.mann_model import write_stand_in_model
 from blender_addon.core.model_files import _stand_in_statistics
@@ -38,6 +38,48 @@ def test_style_gate_never_produces_nan():
     gate = style_gate(styles)
     assert np.all(np.isfinite(gate)) and gate[2] == 1.0 and gate[0] == 0.0 and gate[3] == 0.0
     assert np.allclose(normalise_styles(np.zeros((2, 9))).sum(-1), 1.0)
+
+
+def _straight_signal(hold: float = 0.0) -> AuthoredSignal:
+    """About 2 m/s along a straight line, optionally holding at the middle point."""
+    points = np.array([[0, 0, 0], [0, -2, 0], [0, -4, 0], [0, -6, 0], [0, -8, 0]], float)
+    holds = [0, 0, hold, 0, 0]
+    return AuthoredSignal.from_timelines([Timeline(points, np.zeros((5, 9)), holds, time_interval=1.0)])
+
+
+def test_a_character_on_time_sees_the_timeline_itself():
+    signal = _straight_signal()
+    for frame in (0, 30, 90, 150):
+        on_time = signal.window(frame, signal.track[:, frame, POS])
+        clock = signal.window(frame)
+        np.testing.assert_allclose(on_time.track, clock.track, atol=1e-9)
+        np.testing.assert_allclose(on_time.speed, clock.speed, atol=1e-9)
+
+
+def test_a_late_character_sees_the_path_from_its_feet_and_is_asked_to_hurry():
+    signal = _straight_signal()
+    frame, late = 120, 30  # half a second (1 m) behind the clock, and 20 cm off to the side
+    behind = signal.track[:, frame - late, POS]
+    along = signal.track[0, frame, POS] - behind[0]
+    aside = 0.2 * np.array([[-along[1], along[0]]]) / np.linalg.norm(along)
+    window = signal.window(frame, behind + aside)
+    assert signal.progress(frame, behind)[0] == pytest.approx(frame - late, abs=1e-6)
+    np.testing.assert_allclose(window.track[:, 0, POS], behind, atol=1e-6)  # on the path, not at the root
+    np.testing.assert_allclose(window.track[:, -1, POS], signal.track[:, frame + 50, POS], atol=1e-9)
+    clock = signal.window(frame)
+    ratio = np.linalg.norm(window.track[0, 1:, VEL], axis=-1) / np.linalg.norm(clock.track[0, 1:, VEL], axis=-1)
+    np.testing.assert_allclose(ratio[5:-5], (50 + late) / 50, rtol=0.02)  # away from the ease-in
+    halfway = frame - late + (50 + late) // 2  # the timeline frame the window's point 25 stands for
+    assert window.speed[0, 25] == pytest.approx(signal.speed[0, halfway] * (50 + late) / 50, rel=1e-6)
+    np.testing.assert_array_equal(window.styles, clock.styles)  # styles keep to the clock
+
+
+def test_a_character_at_a_held_point_is_not_pulled_back_along_the_hold():
+    signal = _straight_signal(hold=2.0)
+    frame = 150  # point 2 is reached at 2 s (frame 120) and held until 4 s
+    here = signal.track[:, frame, POS]
+    assert signal.progress(frame, here)[0] == pytest.approx(frame, abs=1e-6)
+    np.testing.assert_allclose(signal.window(frame, here).track, signal.window(frame).track, atol=1e-9)
 
 
 def test_contact_smoothstep_matches_the_reference_curve():
@@ -91,6 +133,15 @@ def test_resampling_keeps_the_authored_timing(walking_stand_in, fps):
     common = np.flatnonzero(np.isclose((m.times * 60) % 1, 0) | np.isclose((m.times * 60) % 1, 1))
     idx = np.round(m.times[common] * 60).astype(int)
     assert np.abs(m.positions[common] - ref.positions[idx]).max() < 1e-6
+
+
+def test_settling_rolls_on_past_the_end_without_changing_what_came_before(walking_stand_in):
+    engine = load_engine(walking_stand_in)
+    timeline = random_timeline(5)
+    plain, = synthesize(engine, [timeline], post_process=False)
+    settled, = synthesize(engine, [timeline], post_process=False, settle=1.0)
+    assert settled.frames == plain.frames + 60
+    np.testing.assert_array_equal(settled.positions[:plain.frames], plain.positions)
 
 
 def test_a_batch_equals_single_rollouts(walking_stand_in):

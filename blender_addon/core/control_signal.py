@@ -7,7 +7,8 @@ the character's left, +Z its forward.
 
 One step (REFERENCE_IMPL.md §3.5, §3.9, with its flaws fixed):
 1. `blend_toward`: pull the future half of the buffer toward the authored
-   timeline, by `control` (tau) times the style gate;
+   timeline (re-timed from where the character is: `AuthoredSignal.window`),
+   by `control` (tau) times the style gate;
 2. `network_input`: sample 12 points relative to the current root;
 3. `advance`: shift the past, move the root by the network's root motion
    (scaled by the style gate), and correct the future by the network's
@@ -29,6 +30,10 @@ DEFAULT_CORRECTION = 0.6  # rho: how strongly the network's own prediction repla
 STYLE_BLEND = 0.95        # styles follow the authored timeline almost at once
 TRAVEL_SPEED = 0.5        # m/s: authored travel at least this fast is never gated by style
 FUTURE = slice(BUFFER_ROOT + 1, BUFFER_POINTS)
+FUTURE_FRAMES = BUFFER_POINTS - BUFFER_ROOT - 1  # 50
+PROGRESS_BEHIND = 60      # frames: how late a character may run and still find its place on the path
+PROGRESS_AHEAD = 30       # ... and how early
+PROGRESS_TIE_BREAK = 1e-3  # m per frame: among equally near path points, prefer the clock's
 _STATIC_MASK = np.isin(np.arange(NUM_STYLES), [STYLE_INDEX[s] for s in STATIC_STYLES]).astype(np.float64)
 
 
@@ -124,8 +129,10 @@ class AuthoredSignal:
     frames: np.ndarray   # (B,) 60 Hz frames in each timeline, both ends included
 
     @classmethod
-    def from_timelines(cls, timelines, lookahead: int = BUFFER_POINTS - BUFFER_ROOT) -> "AuthoredSignal":
-        frames = np.array([int(np.ceil(t.duration * FPS - 1e-9)) + 1 for t in timelines])
+    def from_timelines(cls, timelines, lookahead: int = BUFFER_POINTS - BUFFER_ROOT,
+                       settle: float = 0.0) -> "AuthoredSignal":
+        """settle: seconds to go on past each timeline's end (it holds its last point)."""
+        frames = np.array([int(np.ceil((t.duration + settle) * FPS - 1e-9)) + 1 for t in timelines])
         length = int(frames.max()) + lookahead
         parts = []
         for timeline in timelines:
@@ -138,10 +145,50 @@ class AuthoredSignal:
         track, speed, styles, height = (np.stack(a) for a in zip(*parts))
         return cls(track, speed, styles, height, frames)
 
-    def window(self, frame: int) -> "AuthoredSignal":
-        """The authored points for buffer indices 60..110 at reference frame `frame` (views)."""
+    def window(self, frame: int, root: np.ndarray | None = None) -> "AuthoredSignal":
+        """The authored points for buffer indices 60..110 at reference frame `frame`.
+
+        Without `root`: the timeline's frames `frame`..`frame + 50` (views). With the characters'
+        root positions `root` (B, 2): the path from where each character is (`progress`) to where
+        the timeline will be at `frame + 50`, re-timed evenly over the 50 frames, velocities and
+        speeds scaled to match. A character running late then sees the path start under its feet
+        and a trajectory that asks it to hurry, instead of a path starting a metre ahead that it
+        can only reach by cutting the bend (the canter figure eight cut 28 cm inside that way).
+        Styles stay on the clock."""
         w = slice(frame, frame + BUFFER_POINTS - BUFFER_ROOT)
-        return AuthoredSignal(self.track[:, w], self.speed[:, w], self.styles[:, w], self.height[:, w], self.frames)
+        if root is None:
+            return AuthoredSignal(self.track[:, w], self.speed[:, w], self.styles[:, w], self.height[:, w],
+                                  self.frames)
+        start = self.progress(frame, root)
+        end = frame + FUTURE_FRAMES
+        at = start[:, None] + (end - start)[:, None] * (np.arange(FUTURE_FRAMES + 1) / FUTURE_FRAMES)
+        rate = ((end - start) / FUTURE_FRAMES)[:, None]
+        i0 = np.floor(at).astype(int)
+        f = at - i0
+        i1 = np.minimum(i0 + 1, self.track.shape[1] - 1)
+        b = np.arange(len(start))[:, None]
+        track = self.track[b, i0] + f[..., None, None] * (self.track[b, i1] - self.track[b, i0])
+        track[:, :, DIR] = _unit(track[:, :, DIR])
+        track[:, :, VEL] *= rate[..., None]
+        speed = (self.speed[b, i0] + f * (self.speed[b, i1] - self.speed[b, i0])) * rate
+        return AuthoredSignal(track, speed, self.styles[:, w], self.height[:, w], self.frames)
+
+    def progress(self, frame: int, root: np.ndarray) -> np.ndarray:
+        """(B,) the fractional 60 Hz frame of each timeline's path nearest to `root` (B, 2), searched
+        from PROGRESS_BEHIND frames before `frame` to PROGRESS_AHEAD after (so a path that crosses
+        itself is never confused with its other pass). Ties (a held point: many frames, one place)
+        go to the frame nearest `frame`."""
+        lo, hi = max(0, frame - PROGRESS_BEHIND), min(self.track.shape[1] - 1, frame + PROGRESS_AHEAD)
+        if hi == lo:
+            return np.full(len(root), float(lo))
+        points = self.track[:, lo:hi + 1, POS]
+        start, segment = points[:, :-1], np.diff(points, axis=1)
+        length2 = np.einsum("bci,bci->bc", segment, segment)
+        t = np.clip(np.einsum("bci,bci->bc", root[:, None] - start, segment) / np.maximum(length2, 1e-12), 0.0, 1.0)
+        gap = root[:, None] - start - t[..., None] * segment
+        at = np.arange(lo, hi) + t
+        cost = np.einsum("bci,bci->bc", gap, gap) + (PROGRESS_TIE_BREAK * (at - frame)) ** 2
+        return at[np.arange(len(root)), cost.argmin(axis=1)]
 
 
 # --- the trajectory buffer --------------------------------------------------------------------

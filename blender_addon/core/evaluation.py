@@ -43,6 +43,7 @@ GRID_CASES = ("s_curve", "circle")
 STABILITY_SECONDS = 600.0
 STABILITY_MAX_DEVIATION = 1.5  # m: farther from the path than this, the long rollout has lost it
 QUICK_STABILITY_SECONDS = 0.0
+SETTLE = TIMING_TARGET + 0.5  # s rolled out past each path's end, so a late arrival at its last point is seen
 MOCAP_DIR_ENV = "MANN_MOCAP_DIR"
 DEFAULT_MOCAP_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mann_dog_mocap"
 MATPLOTLIB_MISSING = ("The evaluate command draws its plots with matplotlib, which is not installed: "
@@ -273,7 +274,7 @@ def run_suite(engine, quick: bool = False, mocap: dict | None | str = "auto", pr
     cases = suite()
     start = time.perf_counter()
     say(f"rolling out {len(cases)} paths ...")
-    raws = synthesize(engine, [c.timeline for c in cases], fps=FPS, post_process=False)
+    raws = synthesize(engine, [c.timeline for c in cases], fps=FPS, post_process=False, settle=SETTLE)
     seconds["rollout"] = time.perf_counter() - start
     start = time.perf_counter()
     results = [measure_case(c, m) for c, m in zip(cases, raws)]

@@ -160,8 +160,9 @@ class PointTiming:
     index: int
     arrival: float           # authored arrival (s)
     departure: float         # authored departure (s)
-    passed: float            # when the hips passed (closest approach) or reached (a hold) the point
-    error: float             # passed - arrival (s)
+    passed: float            # when the hips passed (closest approach) or reached (a stop) the point
+    error: float             # s late (negative: early): passed - arrival, or for a stop against
+                             # when the authored path itself came as near
     closest: float           # m: the closest the hips came
     stay: float | None       # for a hold: share of it the hips stayed within STAY_RADIUS; else None
 
@@ -175,13 +176,14 @@ class PointTiming:
 
 
 def timing(motion, timeline, window: float = TIMING_WINDOW) -> list[PointTiming]:
-    """Each control point: when the hips pass closest to it (a hold: when they first come
-    within HOLD_RADIUS, or ARRIVAL_SLACK of their closest) against its authored arrival,
+    """Each control point: when the hips pass closest to it (a hold or an open path's end: when
+    they first come within HOLD_RADIUS, or ARRIVAL_SLACK of their closest) against its authored arrival,
     searched from `window` s before the arrival to `window` s after the departure."""
     hips = motion.positions[:, HIPS, :2]
     t = motion.times
     results = []
-    for point in timeline.schedule:
+    schedule = timeline.schedule
+    for point in schedule:
         where = timeline.positions[point.index, :2]
         mask = (t >= point.arrival - window) & (t <= point.departure + window)
         if not np.any(mask):
@@ -190,14 +192,23 @@ def timing(motion, timeline, window: float = TIMING_WINDOW) -> list[PointTiming]
         distance = np.linalg.norm(hips[frames] - where, axis=-1)
         closest = float(distance.min())
         hold = point.departure > point.arrival
+        # An open path's last point is a stop too: a wolf standing there creeps ever closer,
+        # so its closest approach says nothing about when it arrived.
+        if hold or (not timeline.cyclic and point is schedule[-1]):
+            near = max(HOLD_RADIUS, closest + ARRIVAL_SLACK)
+            passed = float(t[frames[np.argmax(distance <= near)]])
+            # The authored path, slowing into the stop, comes that near before its arrival too:
+            # the error is against that instant, so following the path exactly scores zero.
+            authored = np.linalg.norm(timeline.sample(t[frames]).position[:, :2] - where, axis=-1)
+            error = passed - float(t[frames[np.argmax(authored <= near)]])
+        else:
+            passed = float(t[frames[np.argmin(distance)]])
+            error = passed - point.arrival
+        stay = None
         if hold:
-            passed = float(t[frames[np.argmax(distance <= max(HOLD_RADIUS, closest + ARRIVAL_SLACK))]])
             during = (t >= point.arrival) & (t <= point.departure)
             stay = float(np.mean(np.linalg.norm(hips[during] - where, axis=-1) <= STAY_RADIUS)) if np.any(during) else 0.0
-        else:
-            passed, stay = float(t[frames[np.argmin(distance)]]), None
-        results.append(PointTiming(point.index, point.arrival, point.departure, passed, passed - point.arrival,
-                                   closest, stay))
+        results.append(PointTiming(point.index, point.arrival, point.departure, passed, error, closest, stay))
     return results
 
 

@@ -39,7 +39,7 @@ class Motion:
 @dataclass
 class _NetworkMotion:
     """The same in the network frame, with rotation matrices, before conversion."""
-    duration: float             # seconds of the authored timeline
+    duration: float             # seconds of the authored timeline (and any settling after it)
     times: np.ndarray
     root_position: np.ndarray   # (F, 3)
     root_facing: np.ndarray     # (F, 2)
@@ -57,15 +57,17 @@ def contact_smoothstep(x: np.ndarray) -> np.ndarray:
 
 def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
                correction: float = DEFAULT_CORRECTION, post_process: bool = True,
-               ground_height=None) -> list[Motion]:
+               ground_height=None, settle: float = 0.0) -> list[Motion]:
     """Roll the network out along each timeline (one batched call per 60 Hz frame) and
     return each character's motion sampled at `fps`, in Blender coordinates.
 
     post_process: lock paws in contact and follow the ground (`postprocess`), applied to the
     60 Hz poses after the rollout, never fed back into the network. ground_height: None (flat
-    ground at the path's height) or a Blender height function h(x, y) -> z on arrays."""
+    ground at the path's height) or a Blender height function h(x, y) -> z on arrays. settle:
+    seconds to roll on past the end of the timelines, the character standing at the last point
+    (the evaluation sees a late arrival there; a bake ends where its timeline does)."""
     steps = synthesize_steps(engine, timelines, fps, control, correction, post_process=post_process,
-                             ground_height=ground_height)
+                             ground_height=ground_height, settle=settle)
     while True:
         try:
             next(steps)
@@ -75,10 +77,10 @@ def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CON
 
 def synthesize_steps(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
                      correction: float = DEFAULT_CORRECTION, report_every: int = 60,
-                     post_process: bool = True, ground_height=None):
+                     post_process: bool = True, ground_height=None, settle: float = 0.0):
     """`synthesize` as a generator: yields the fraction done every `report_every` network
     frames (for progress bars and cancelling) and returns the motions."""
-    motions = yield from _rollout(engine, timelines, control, correction, report_every)
+    motions = yield from _rollout(engine, timelines, control, correction, report_every, settle)
     if post_process:
         motions = [_post_processed(m, ground_height) for m in motions]
     return [_to_blender(_resample(m, fps), fps) for m in motions]
@@ -92,8 +94,8 @@ def _post_processed(m: _NetworkMotion, ground_height) -> _NetworkMotion:
     return replace(m, positions=done.positions, rotations=done.rotations, root_position=done.root_position)
 
 
-def _rollout(engine, timelines, control: float, correction: float, report_every: int):
-    authored = AuthoredSignal.from_timelines(timelines)
+def _rollout(engine, timelines, control: float, correction: float, report_every: int, settle: float = 0.0):
+    authored = AuthoredSignal.from_timelines(timelines, settle=settle)
     buffer = TrajectoryBuffer(authored)
     n, frames = len(timelines), int(authored.frames.max())
 
@@ -118,7 +120,7 @@ def _rollout(engine, timelines, control: float, correction: float, report_every:
     record(0)
     rec_contacts[:, 0] = 1.0  # standing on all fours
     for k in range(frames - 1):
-        buffer.blend_toward(authored.window(k), control)
+        buffer.blend_toward(authored.window(k, buffer.root_pos), control)
 
         # Bones go in relative to the previous root, trajectory relative to the current one.
         local = bones.copy()
@@ -152,7 +154,7 @@ def _rollout(engine, timelines, control: float, correction: float, report_every:
         positions[..., 1] += height[:, None]  # flat-ground network, lifted onto the path's height
         positions, rotations = skeleton.conform(positions, matrix_from_axes(rec_bones[b, :f, :, 1],
                                                                             rec_bones[b, :f, :, 2]))
-        motions.append(_NetworkMotion(duration=timelines[b].duration, times=np.arange(f) / FPS, root_position=ground3(rec_root[b, :f], height),
+        motions.append(_NetworkMotion(duration=timelines[b].duration + settle, times=np.arange(f) / FPS, root_position=ground3(rec_root[b, :f], height),
                                       root_facing=rec_facing[b, :f], positions=positions, rotations=rotations,
                                       contacts=rec_contacts[b, :f]))
     return motions
