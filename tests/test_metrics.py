@@ -75,9 +75,34 @@ def test_timing_sees_a_late_character_and_a_hold():
     hold, passing = points[1], points[2]
     exact = metrics.timing(motion, timeline)
     assert hold.hold and hold.stay > 0.8 and not passing.hold
-    # Reaching the hold's point 0.3 s later shows as 0.3 s more error (it is reached a little
-    # before the authored arrival, HOLD_RADIUS away).
-    assert exact[1].error <= 0 and hold.error - exact[1].error == pytest.approx(late, abs=1.5 / FPS)
+    # Reaching the hold's point 0.3 s later shows as 0.3 s of error; on time, none (the hips come
+    # HOLD_RADIUS near before the authored arrival, and so does the authored path).
+    assert abs(exact[1].error) <= 1 / FPS + 1e-9 and hold.error == pytest.approx(late, abs=1.5 / FPS)
+
+
+def test_a_late_arrival_at_the_end_of_an_open_path_is_timed_as_a_stop():
+    """The hips stand ever closer to the last point once there: its timing is the arrival, not
+    the closest approach (which could come any time after)."""
+    timeline = Timeline(np.array([[0.0, 0.0, 0.0], [0.0, -2.0, 0.0], [0.0, -4.0, 0.0]]))
+    motion = motion_along(timeline)
+    late, settle = 0.3, 1.0
+    positions = np.concatenate([np.repeat(motion.positions[:1], int(late * FPS), 0), motion.positions,
+                                np.repeat(motion.positions[-1:], int(settle * FPS), 0)])
+    # The same, but halting 3 cm short and creeping the last 3 cm over the settling second: its
+    # closest approach comes at the very end.
+    short = 0.03
+    hips_y = positions[:, metrics.HIPS, 1]
+    offset = np.maximum(0.0, (-4.0 + short) - hips_y)
+    offset[-int(settle * FPS):] = np.linspace(short, 0.0, int(settle * FPS))
+    creeping = positions + offset[:, None, None] * [0.0, 1.0, 0.0]
+    frames = len(positions)
+    times = np.arange(frames) / FPS
+    for pose in (positions, creeping):
+        moved = Motion(FPS, times, np.resize(motion.root_position, (frames, 3)),
+                       np.resize(motion.root_rotation, (frames, 4)), pose,
+                       np.resize(motion.rotations, (frames,) + motion.rotations.shape[1:]), np.ones((frames, 4)))
+        end = metrics.timing(moved, timeline)[-1]
+        assert end.reached and end.error == pytest.approx(late, abs=1.5 / FPS)
 
 
 def test_a_sliding_paw_gives_the_expected_sliding():
