@@ -21,13 +21,10 @@ from blender_addon.core.model_files import BUNDLED_MODEL
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Checks the bundled model misses today: id -> the measured figure (the reason shown by pytest).
+# Checks the bundled model misses today: id -> the measured figure (the reason shown by pytest);
+# a strict xfail, so a check that starts to pass must leave this list. None at present.
 # Measured with the shipped blender_addon/models/mann_wolf.onnx (preset wolf, 30 epochs).
-KNOWN_MISSES: dict[str, str] = {
-    "path_deviation:figure_eight_canter": "mean path deviation 28.5 cm at ~4 m/s (target 9 cm): it runs slower "
-                                          "(3.6 m/s) and cuts inside",
-    "timing:figure_eight_canter": "the hips pass 69 cm from point 3 (never within 50 cm)",
-}
+KNOWN_MISSES: dict[str, str] = {}
 
 
 def test_the_suite_covers_the_issue():

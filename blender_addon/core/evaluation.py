@@ -487,10 +487,11 @@ def _closing_notes(results: Results) -> list[str]:
         notes.append("The model is a STAND-IN with random weights: every figure measures the machinery, not a wolf.")
     if "path_deviation" in failed:
         notes.append("Path deviation: more training (the gap closes as the one-step error falls), more turning "
-                     "locomotion in the data (mirroring helps), or a higher control tau (see the grid) close it.")
+                     "locomotion in the data (mirroring helps), or other control settings (see the grid; at speed a "
+                     "higher tau makes a lagging wolf cut bends more, not less) close it.")
     if "timing" in failed:
         notes.append("Timing: the network lags or leads the authored speed; more training and labelled speeds help, and "
-                     "a higher control tau pulls the character harder toward the authored place at the authored time.")
+                     "the control signal already asks a late wolf to hurry along the path (control_signal.AuthoredSignal.window).")
     if "foot_sliding" in failed:
         notes.append("Foot sliding: better contact predictions (more training; the contact labels' 2.5 cm threshold misses "
                      "resting paws), a longer lock (Settings.max_drift) or a slower release (Settings.release) close it; "
