@@ -17,6 +17,7 @@ One step (REFERENCE_IMPL.md §3.5, §3.9, with its flaws fixed):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -166,18 +167,31 @@ class AuthoredSignal:
             return AuthoredSignal(self.track[:, w], self.speed[:, w], self.styles[:, w], self.height[:, w],
                                   self.frames)
         start = self.progress(frame, root)
-        end = frame + FUTURE_FRAMES
-        at = start[:, None] + (end - start)[:, None] * (np.arange(FUTURE_FRAMES + 1) / FUTURE_FRAMES)
-        rate = ((end - start) / FUTURE_FRAMES)[:, None]
-        i0 = np.floor(at).astype(int)
-        f = at - i0
-        i1 = np.minimum(i0 + 1, self.track.shape[1] - 1)
-        b = np.arange(len(start))[:, None]
-        track = self.track[b, i0] + f[..., None, None] * (self.track[b, i1] - self.track[b, i0])
+        rate = (frame + FUTURE_FRAMES - start) / FUTURE_FRAMES
+        at = start[:, None] + rate[:, None] * np.arange(FUTURE_FRAMES + 1)
+        i0 = at.astype(np.int64)  # at >= 0: truncation is floor
+        f = (at - i0)[..., None]
+        row = (np.arange(len(start)) * self.track.shape[1])[:, None]
+        below = self._packed[row + i0]
+        above = self._packed[row + np.minimum(i0 + 1, self.track.shape[1] - 1)]
+        packed = below + f * (above - below)
+        track = packed[..., :6].reshape(packed.shape[:2] + (3, 2))
         track[:, :, DIR] = _unit(track[:, :, DIR])
-        track[:, :, VEL] *= rate[..., None]
-        speed = (self.speed[b, i0] + f * (self.speed[b, i1] - self.speed[b, i0])) * rate
-        return AuthoredSignal(track, speed, self.styles[:, w], self.height[:, w], self.frames)
+        track[:, :, VEL] *= rate[:, None, None]
+        return AuthoredSignal(track, packed[..., 6] * rate[:, None], self.styles[:, w], self.height[:, w],
+                              self.frames)
+
+    @cached_property
+    def _packed(self) -> np.ndarray:
+        """(B * L, 7) track and speed of every frame, one row per frame, for `window`'s gathers."""
+        b, length = self.speed.shape
+        return np.concatenate([self.track.reshape(b, length, 6), self.speed[..., None]], axis=-1).reshape(b * length, 7)
+
+    @cached_property
+    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(B, L - 1, 2) the path's step from each frame to the next, and 1 / its squared length."""
+        step = np.diff(self.track[:, :, POS], axis=1)
+        return step, 1.0 / np.maximum(np.einsum("bci,bci->bc", step, step), 1e-12)
 
     def progress(self, frame: int, root: np.ndarray) -> np.ndarray:
         """(B,) the fractional 60 Hz frame of each timeline's path nearest to `root` (B, 2), searched
@@ -187,13 +201,12 @@ class AuthoredSignal:
         lo, hi = max(0, frame - PROGRESS_BEHIND), min(self.track.shape[1] - 1, frame + PROGRESS_AHEAD)
         if hi == lo:
             return np.full(len(root), float(lo))
-        points = self.track[:, lo:hi + 1, POS]
-        start, segment = points[:, :-1], np.diff(points, axis=1)
-        length2 = np.einsum("bci,bci->bc", segment, segment)
-        t = np.clip(np.einsum("bci,bci->bc", root[:, None] - start, segment) / np.maximum(length2, 1e-12), 0.0, 1.0)
-        gap = root[:, None] - start - t[..., None] * segment
+        step, inverse = (a[:, lo:hi] for a in self._segments)
+        away = root[:, None] - self.track[:, lo:hi, POS]
+        t = np.clip((away[..., 0] * step[..., 0] + away[..., 1] * step[..., 1]) * inverse, 0.0, 1.0)
+        gap_x, gap_z = away[..., 0] - t * step[..., 0], away[..., 1] - t * step[..., 1]
         at = np.arange(lo, hi) + t
-        cost = np.einsum("bci,bci->bc", gap, gap) + (PROGRESS_TIE_BREAK * (at - frame)) ** 2
+        cost = gap_x * gap_x + gap_z * gap_z + np.square(PROGRESS_TIE_BREAK * (at - frame))
         return at[np.arange(len(root)), cost.argmin(axis=1)]
 
 
