@@ -176,9 +176,10 @@ class PointTiming:
 
 
 def timing(motion, timeline, window: float = TIMING_WINDOW) -> list[PointTiming]:
-    """Each control point: when the hips pass closest to it (a hold or an open path's end: when
-    they first come within HOLD_RADIUS, or ARRIVAL_SLACK of their closest) against its authored arrival,
-    searched from `window` s before the arrival to `window` s after the departure."""
+    """Each control point: when the hips pass closest to it, against its authored arrival; a stop
+    (a hold, or an open path's end): when they first come within HOLD_RADIUS (or ARRIVAL_SLACK of
+    their closest), against when the authored path first comes as near. Searched from `window` s
+    before the arrival to `window` s after the departure."""
     hips = motion.positions[:, HIPS, :2]
     t = motion.times
     results = []
