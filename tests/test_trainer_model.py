@@ -100,8 +100,19 @@ def test_torch_forward_equals_the_engines_on_the_same_weights(tmp_path):
         y_torch = model.forward_raw(torch.from_numpy(x)).numpy()
         blend = model.blend_weights(model.normalise(torch.from_numpy(x))).numpy()
     assert blend.max() > 0.6 and y_torch.std(axis=0).mean() > 0.1  # not a trivial, constant model
-    np.testing.assert_allclose(y_torch, NumpyEngine(path).run(x), atol=1e-5, rtol=0)
-    np.testing.assert_allclose(y_torch, load_engine(path, backend="onnxruntime").run(x), atol=1e-5, rtol=0)
+    # float32 sums come out in another order on another BLAS kernel: 2e-6 apart here, but CI once
+    # measured 2.7e-4 on some rows. A mistake in the layout or a formula costs far more (checked below).
+    tolerance = 1e-3
+    np.testing.assert_allclose(y_torch, NumpyEngine(path).run(x), atol=tolerance, rtol=0)
+    np.testing.assert_allclose(y_torch, load_engine(path, backend="onnxruntime").run(x), atol=tolerance, rtol=0)
+    for mistake in ("experts swapped", "contacts of other paws"):
+        wrong = expressive_weights()
+        if mistake == "experts swapped":
+            wrong.expert1_b = wrong.expert1_b[::-1].copy()
+        else:
+            wrong.contact_w = wrong.contact_w[::-1].copy()
+        write_mann_onnx(path, wrong, standard_metadata(3, 48, "test", "test", stand_in=True))
+        assert np.abs(y_torch - NumpyEngine(path).run(x)).max() > 100 * tolerance, mistake
 
 
 def test_mann_weights_round_trip_and_blending_is_per_sample_weight_blending():
