@@ -9,6 +9,8 @@ import pytest
 from blender_addon.core import axes, skeleton
 from blender_addon.core.control_signal import POS, VEL, AuthoredSignal, normalise_styles, style_gate
 from blender_addon.core.engine import load_engine
+from blender_addon.core.errors import ModelError
+from blender_addon.core.evaluation import stability_run
 from blender_addon.core.mann_model import write_stand_in_model
 from blender_addon.core.model_files import _stand_in_statistics
 from blender_addon.core.rollout import contact_smoothstep, synthesize
@@ -164,6 +166,24 @@ def test_a_pack_costs_one_network_call_per_frame(walking_stand_in):
     synthesize(engine, timelines)
     frames = max(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
     assert calls == [3] * (frames - 1)
+
+
+def test_a_model_whose_output_turns_non_finite_stops_the_rollout_with_one_sentence(walking_stand_in):
+    engine = load_engine(walking_stand_in)
+    calls = []
+    run = engine.run
+
+    def blowing_up(x):  # the STAND-IN's output, turning infinite after 30 frames, as an unstable model's does
+        calls.append(1)
+        return run(x) * (np.inf if len(calls) > 30 else 1.0)
+    engine.run = blowing_up
+    with pytest.raises(ModelError) as error:
+        synthesize(engine, [random_timeline(2)])
+    assert str(error.value) == ("The model's output stopped being finite 0.5 s into the path: "
+                                "the model is unstable, so nothing was synthesised.")
+    assert len(calls) == 31
+    stability = stability_run(engine, seconds=5)
+    assert stability["finite"] is False and stability["plausible"] is False
 
 
 def test_onnxruntime_and_numpy_give_the_same_poses(walking_stand_in):

@@ -25,7 +25,7 @@ import numpy as np
 
 from . import metrics, skeleton
 from .control_signal import DEFAULT_CONTROL, DEFAULT_CORRECTION
-from .errors import MannError
+from .errors import MannError, ModelError
 from .features import FPS, NUM_STYLES, STYLE_INDEX
 from .postprocess import post_process_motion
 from .rollout import synthesize
@@ -312,9 +312,11 @@ def stability_run(engine, seconds: float = STABILITY_SECONDS) -> dict:
     finite, rigid, the hips over the root, every joint near the ground, the hips never farther
     than STABILITY_MAX_DEVIATION from the authored path."""
     timeline = random_path(seconds)
-    (motion,) = synthesize(engine, [timeline], fps=FPS)
-    finite = bool(np.all(np.isfinite(motion.positions)) and np.all(np.isfinite(motion.rotations)))
-    if not finite:
+    try:
+        (motion,) = synthesize(engine, [timeline], fps=FPS)
+    except ModelError:  # its output stopped being finite
+        motion = None
+    if motion is None or not (np.all(np.isfinite(motion.positions)) and np.all(np.isfinite(motion.rotations))):
         return {"seconds": timeline.duration, "finite": False, "plausible": False}
     heights = metrics.heights_above_ground(motion.positions, motion.root_position)
     hips_to_root = np.linalg.norm(motion.positions[:, 0, :2] - motion.root_position[:, :2], axis=-1)

@@ -15,6 +15,7 @@ import numpy as np
 from . import axes, skeleton
 from .control_signal import (DEFAULT_CONTROL, DEFAULT_CORRECTION, AuthoredSignal, TrajectoryBuffer,
                              ground3, root_matrix)
+from .errors import ModelError
 from .features import BUFFER_ROOT, FPS, OUTPUT, BoneState, encode_input
 from .rotations import make_continuous, matrix_from_axes, matrix_from_quat, normalize, quat_from_matrix, slerp
 
@@ -129,6 +130,9 @@ def _rollout(engine, timelines, control: float, correction: float, report_every:
         x = encode_input(buffer.network_samples(),
                          BoneState(pos=local[:, :, 0], fwd=local[:, :, 1], up=local[:, :, 2], vel=local[:, :, 3]))
         y = engine.run(x).astype(np.float64)
+        if not np.isfinite(y).all():  # an unstable model: stop before the state turns to NaNs
+            raise ModelError(f"The model's output stopped being finite {k / FPS:.1f} s into the path: "
+                             "the model is unstable, so nothing was synthesised.")
 
         to_world = np.swapaxes(root_matrix(buffer.root_dir), -1, -2)[:, None]
         origin = ground3(buffer.root_pos)[:, None]
