@@ -49,7 +49,8 @@ class TrainConfig:
     # carry_forward x (the pose and future trajectory: features.carry_forward_matrix) and
     # the input's contact state. Below 1 the carried copy leaks, so a rollout's own errors
     # fade (by 1 - carry_forward a frame) instead of piling up: with the full copy (tried
-    # 2026-12-12) the wolf's hips sank into the ground within seconds. The root motion is
+    # 2026-12-12) the wolf's hips sank into the ground within seconds, and under rollout
+    # training too its bone positions drift off the body. The root motion is
     # always learned whole: its input velocity is the previous step's motion, a loop of gain
     # one at run time. 0: no skip (the thesis).
     carry_forward: float = 0.0
