@@ -205,18 +205,19 @@ def clear_action(wolf) -> bool:
 
 
 def engine_for(context):
-    """The inference engine the preferences ask for (cached per model/threads/backend)."""
-    from .core.model_files import open_model
+    """The inference engine the preferences ask for (cached per model/threads/backend/weights)."""
+    from .core.model_files import DEFAULT_WEIGHTS, open_model
     from .properties import preferences
     prefs = preferences(context)
     path = bpy.path.abspath(prefs.model_path) if prefs and prefs.model_path else None
     threads = prefs.threads if prefs else 1
     backend = {"AUTO": "auto", "ONNXRUNTIME": "onnxruntime", "NUMPY": "numpy"}[prefs.engine if prefs else "AUTO"]
+    weights = prefs.weights.lower() if prefs else DEFAULT_WEIGHTS
     # The file's modification time is part of the key, so a retrained model at the same path is reloaded.
-    key = (path, _mtime(path), threads, backend)
+    key = (path, _mtime(path), threads, backend, weights)
     if key not in _ENGINES:
         _ENGINES.clear()
-        _ENGINES[key] = open_model(path, threads=threads, backend=backend)
+        _ENGINES[key] = open_model(path, threads=threads, backend=backend, weights=weights)
     return _ENGINES[key]
 
 

@@ -6,6 +6,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
                        IntProperty, PointerProperty, StringProperty)
 
 from .core.features import NUM_STYLES, STYLE_NAMES
+from .core.model_files import DEFAULT_WEIGHTS
 
 # REFERENCE_IMPL.md §3.11: the thesis's authoring colours, one per style.
 STYLE_COLOURS = ("#C3C603", "#4DA800", "#F2840B", "#F4FE37", "#0005FF", "#AD01BC", "#FF0600", "#800080", "#00FFF9")
@@ -86,6 +87,11 @@ class MANN_AP_preferences(bpy.types.AddonPreferences):
     threads: IntProperty(name="Inference Threads", default=2, min=1, max=64,
                          description="CPU threads for onnxruntime")
     engine: EnumProperty(name="Engine", items=_engine_items, description="Which inference engine bakes")
+    weights: EnumProperty(name="Network Weights", default=DEFAULT_WEIGHTS.upper(), items=[
+        ("INT4", "4-bit (fast)", "The expert weights rounded to 4-bit blocks: about 3.5x faster per frame "
+         "for one wolf, and the motion-quality checks pass the same"),
+        ("FLOAT32", "Full precision", "The weights as the model file stores them (faster for large packs)")],
+        description="How the network's expert weights are run")
 
     def draw(self, context):
         from .core.engine import onnxruntime_available
@@ -94,6 +100,7 @@ class MANN_AP_preferences(bpy.types.AddonPreferences):
         layout.prop(self, "model_path")
         layout.prop(self, "threads")
         layout.prop(self, "engine")
+        layout.prop(self, "weights")
         active = "onnxruntime" if onnxruntime_available() and self.engine != "NUMPY" else "numpy (slower fallback)"
         layout.label(text=f"Active engine: {active}", icon="INFO")
         if not self.model_path and not BUNDLED_MODEL.exists():

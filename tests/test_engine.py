@@ -14,9 +14,9 @@ from blender_addon.core.errors import ModelError
 from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,
                                          GATING_INDICES, INPUT_DIM, OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS,
                                          carry_forward_matrix, contact_carry_matrix)
-from blender_addon.core.mann_model import (STAND_IN_TRAINED_ON, MannWeights, random_mann_weights,
-                                           read_mann_weights, standard_metadata, validate_metadata,
-                                           write_mann_onnx)
+from blender_addon.core.mann_model import (INT4_BLOCK, STAND_IN_TRAINED_ON, MannWeights, dequantise_int4,
+                                           quantise_int4, random_mann_weights, read_mann_weights,
+                                           standard_metadata, validate_metadata, write_mann_onnx)
 from blender_addon.core.onnx_format import (Node, OnnxFormatError, ValueInfo, decode_model, encode_model,
                                             read_model, write_model)
 from blender_addon.core.skeleton import BONE_NAMES
@@ -382,3 +382,45 @@ def test_auto_backend(stand_in_model, monkeypatch):
         load_engine(stand_in_model, backend="onnxruntime")
     with pytest.raises(ValueError):
         load_engine(stand_in_model, backend="torch")
+
+
+# --------------------------------------------------------------------------- 4-bit expert weights
+
+@pytest.mark.parametrize("k", [32, 37, 516])
+def test_int4_blocks_round_trip_within_half_a_step(k):
+    rng = np.random.default_rng(k)
+    w = rng.normal(0, 0.05, (k, 24)).astype(np.float32)
+    w[:, 3] = 0.0  # an all-zero column keeps a zero scale and decodes to zeros
+    codes, scales = quantise_int4(w)
+    blocks = -(-k // INT4_BLOCK)
+    assert codes.shape == (24, blocks, INT4_BLOCK // 2) and codes.dtype == np.uint8 and scales.shape == (24, blocks)
+    back = dequantise_int4(codes, scales, k)
+    assert back.shape == w.shape and not back[:, 3].any()
+    step = np.repeat(scales.T, INT4_BLOCK, axis=0)[:k]  # each weight's block scale
+    assert np.all(np.abs(back - w) <= step / 2 + 1e-7)
+    # The largest weight of each block is exact: it sets the scale at code +-7.
+    first = np.abs(w[:min(k, INT4_BLOCK)]).argmax(axis=0)
+    np.testing.assert_allclose(back[first, np.arange(24)], w[first, np.arange(24)], rtol=1e-6)
+
+
+@needs_onnxruntime
+def test_int4_onnxruntime_computes_with_the_rounded_weights(loud_model):
+    """onnxruntime's 4-bit graph equals the numpy engine on the same rounded weights up to its
+    int8 rounding of the layer inputs, far closer than either is to the float32 network: so
+    the codes are packed the way MatMulNBits reads them (a swapped nibble would cost O(1))."""
+    path, weights = loud_model
+    x = inputs_near_mean(weights, 64, seed=4)
+    full = load_engine(path, backend="numpy").run(x)
+    rounded = load_engine(path, backend="numpy", weights="int4").run(x)
+    fast = load_engine(path, backend="onnxruntime", weights="int4")
+    assert fast.weights_format == "int4" and "int4 weights" in repr(fast)
+    y = fast.run(x)
+    assert y.shape == (64, OUTPUT_DIM) and y.dtype == np.float32
+    rounding = np.abs(rounded - full).mean()
+    assert rounding > 1e-4  # the option does round the weights
+    assert np.abs(y - rounded).mean() < 0.2 * rounding
+
+
+def test_unknown_weights_format_is_refused(stand_in_model):
+    with pytest.raises(ValueError, match="weights must be one of"):
+        load_engine(stand_in_model, weights="int8")

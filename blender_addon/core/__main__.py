@@ -46,11 +46,16 @@ def _parser() -> argparse.ArgumentParser:
                                      description="MANN quadruped animation engine (no Blender needed).")
     sub = parser.add_subparsers(dest="command", required=True)
 
+    from .engine import WEIGHTS
+    from .model_files import DEFAULT_WEIGHTS
+
     def model_options(p):
         p.add_argument("--model", help="model .onnx (default: the bundled model)")
         p.add_argument("--threads", type=_threads, default=1, help="inference threads (default 1)")
         p.add_argument("--engine", choices=("auto", "onnxruntime", "numpy"), default="auto",
                        help="inference engine (default: onnxruntime when installed, else numpy)")
+        p.add_argument("--weights", choices=WEIGHTS, default=DEFAULT_WEIGHTS,
+                       help=f"expert weights as 4-bit blocks (int4) or as the file stores them (default {DEFAULT_WEIGHTS})")
 
     syn = sub.add_parser("synthesize", help="roll the network out along a path.json and write poses.npz")
     syn.add_argument("path", help="path.json (version 1, Blender coordinates)")
@@ -84,7 +89,7 @@ def _synthesize(args) -> None:
     from .rollout import synthesize
 
     timeline = read_path(args.path).timeline()
-    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine)
+    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine, weights=args.weights)
     if notice:
         print(f"note: {notice}")
     start = time.perf_counter()
@@ -94,7 +99,8 @@ def _synthesize(args) -> None:
     write_poses(args.out, motion)
     network_frames = int(np.ceil(timeline.duration * 60 - 1e-9)) + 1
     print(f"Wrote {args.out}: {motion.frames} frames at {args.fps:g} fps ({timeline.duration:.2f} s of motion), "
-          f"model {os.path.basename(engine.path)} ({'STAND-IN, ' if engine.is_stand_in else ''}{engine.backend}), "
+          f"model {os.path.basename(engine.path)} ({'STAND-IN, ' if engine.is_stand_in else ''}{engine.backend}, "
+          f"{engine.weights_format} weights), "
           f"{network_frames / elapsed:.0f} network frames/s.")
 
 
@@ -127,21 +133,25 @@ def _bench(args) -> None:
     from .postprocess import post_process_motion
     from .rollout import synthesize
 
-    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine)
+    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine, weights=args.weights)
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
           f"numpy {np.__version__}")
     print(f"model: {os.path.basename(engine.path)}, {engine.experts} experts, hidden {engine.metadata.get('mann.hidden')}, "
-          f"engine {engine.backend}, {args.threads} thread(s)")
+          f"engine {engine.backend}, {engine.weights_format} weights, {args.threads} thread(s)")
     if notice:
         print(f"note: {notice} (speed does not depend on the weights)")
     rng = np.random.default_rng(0)
-    network_ms = {}
+    other_format = "float32" if engine.weights_format == "int4" else "int4"
+    other, _ = open_model(args.model, threads=args.threads, backend=args.engine, weights=other_format)
+    network_ms, other_ms = {}, {}
     for batch in (1, args.wolves):
         x = rng.normal(size=(batch, 516)).astype(np.float32)
         ms = _time_calls(lambda: engine.run(x), 200) * 1e3
         network_ms[batch] = ms / batch
+        other_ms[batch] = _time_calls(lambda: other.run(x), 200) * 1e3 / batch
         print(f"network, {batch} character(s) per call: {ms:.3f} ms per call, {ms / batch:.3f} ms per character-frame "
-              f"(thesis: 2 ms per frame)")
+              f"(thesis: 2 ms per frame; {other_format} weights: {other_ms[batch]:.3f} ms, "
+              f"{other_ms[batch] / network_ms[batch]:.2f}x this)")
     throughput = {}
     for wolves in (1, args.wolves):
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
@@ -178,7 +188,7 @@ def _evaluate(args) -> None:
         import matplotlib  # noqa: F401  (checked first: the report needs it, the suite takes a while)
     except ImportError:
         raise EvaluationError(MATPLOTLIB_MISSING) from None
-    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine)
+    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine, weights=args.weights)
     if notice:
         print(f"note: {notice}")
     results = run_suite(engine, quick=args.quick, progress=lambda text: print(text, flush=True))

@@ -14,10 +14,14 @@ import numpy as np
 
 from .errors import ModelError
 from .features import INPUT_DIM, input_contacts, unit_axes
-from .mann_model import (MannWeights, check_model_file, mann_weights_from_initializers, read_mann_file,
-                         validate_metadata)
+from .mann_model import (MannWeights, check_model_file, int4_expert_weights, mann_onnx_bytes,
+                         mann_weights_from_initializers, read_mann_file, validate_metadata)
 
 BACKENDS = ("auto", "onnxruntime", "numpy")
+# How the expert weights are run: as the file stores them, or rounded to 4-bit blocks
+# (mann_model.quantise_int4): a quarter of the bytes to read per frame, which is what a
+# frame costs at one wolf per call.
+WEIGHTS = ("float32", "int4")
 
 
 def onnxruntime_available() -> bool:
@@ -32,9 +36,10 @@ class Engine:
     """A loaded model: `run` maps (N, 516) float32 inputs to (N, 367) float32 outputs."""
     backend = ""
 
-    def __init__(self, path: str | os.PathLike, metadata: dict[str, str]):
+    def __init__(self, path: str | os.PathLike, metadata: dict[str, str], weights: str = "float32"):
         self.path = os.fspath(path)
         self.metadata = dict(metadata)
+        self.weights_format = weights
 
     @property
     def is_stand_in(self) -> bool:
@@ -55,7 +60,8 @@ class Engine:
 
     def __repr__(self) -> str:
         stand_in = ", stand-in" if self.is_stand_in else ""
-        return f"<{type(self).__name__} {os.path.basename(self.path)!r}, {self.experts} experts{stand_in}>"
+        return (f"<{type(self).__name__} {os.path.basename(self.path)!r}, {self.experts} experts, "
+                f"{self.weights_format} weights{stand_in}>")
 
 
 def _short_reason(exc: Exception) -> str:
@@ -67,25 +73,33 @@ def _short_reason(exc: Exception) -> str:
 
 
 class OnnxRuntimeEngine(Engine):
+    """onnxruntime on the file itself, or (weights "int4") on the same graph built in memory
+    with 4-bit expert layers (MatMulNBits, int8 arithmetic)."""
     backend = "onnxruntime"
 
-    def __init__(self, path: str | os.PathLike, threads: int = 1):
+    def __init__(self, path: str | os.PathLike, threads: int = 1, weights: str = "float32"):
         import onnxruntime as ort
 
         shown = check_model_file(path)
+        source = shown
+        if weights == "int4":
+            initializers, metadata, _ = read_mann_file(shown)
+            validate_metadata(metadata, shown)
+            source = mann_onnx_bytes(mann_weights_from_initializers(initializers, metadata, shown), metadata,
+                                     int4_experts=True)
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         try:
-            self._session = ort.InferenceSession(shown, sess_options=options,
+            self._session = ort.InferenceSession(source, sess_options=options,
                                                  providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types for bad files
             raise ModelError(f"Model file '{shown}' is not a readable ONNX model ({_short_reason(exc)}).") from None
         metadata = self._session.get_modelmeta().custom_metadata_map
         validate_metadata(metadata, shown)
-        super().__init__(shown, metadata)
+        super().__init__(shown, metadata, weights)
         inputs = [i.name for i in self._session.get_inputs()]
         outputs = [o.name for o in self._session.get_outputs()]
         if inputs != ["x"] or "y" not in outputs:
@@ -107,14 +121,17 @@ def _softmax(logits: np.ndarray) -> np.ndarray:
 
 
 class NumpyEngine(Engine):
-    """The MANN forward pass in numpy, reading the weights straight from the ONNX file."""
+    """The MANN forward pass in numpy, reading the weights straight from the ONNX file
+    (weights "int4": the expert matrices rounded to the 4-bit blocks, in float arithmetic)."""
     backend = "numpy"
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, weights: str = "float32"):
         initializers, metadata, _ = read_mann_file(path)
         validate_metadata(metadata, path)
-        super().__init__(path, metadata)
+        super().__init__(path, metadata, weights)
         self.weights: MannWeights = mann_weights_from_initializers(initializers, metadata, path)
+        if weights == "int4":
+            self.weights = int4_expert_weights(self.weights)
 
     @property
     def experts(self) -> int:
@@ -136,21 +153,25 @@ class NumpyEngine(Engine):
         return unit_axes(h * w.y_std + w.y_mean + x @ w.carry_w + input_contacts(x) @ w.contact_w)
 
 
-def load_engine(path: str | os.PathLike, threads: int = 1, backend: str = "auto") -> Engine:
+def load_engine(path: str | os.PathLike, threads: int = 1, backend: str = "auto",
+                weights: str = "float32") -> Engine:
     """Load a model file; raises ModelError (one sentence) if it is missing, unreadable or does not fit.
 
     backend: "onnxruntime", "numpy", or "auto" (onnxruntime when importable).
     threads: onnxruntime's intra-op threads (the numpy engine uses numpy's BLAS as configured).
+    weights: "float32" (the file's own) or "int4" (expert weights in 4-bit blocks: WEIGHTS).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
+    if weights not in WEIGHTS:
+        raise ValueError(f"weights must be one of {WEIGHTS}, not {weights!r}")
     if int(threads) < 1:
         raise ValueError(f"threads must be at least 1, not {threads}")
     if backend == "auto":
         backend = "onnxruntime" if onnxruntime_available() else "numpy"
     if backend == "numpy":
-        return NumpyEngine(path)
+        return NumpyEngine(path, weights=weights)
     if not onnxruntime_available():
         raise ModelError("The onnxruntime backend was asked for, but onnxruntime cannot be imported; "
                          "use the numpy backend instead.")
-    return OnnxRuntimeEngine(path, threads=int(threads))
+    return OnnxRuntimeEngine(path, threads=int(threads), weights=weights)

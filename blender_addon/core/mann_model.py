@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from .errors import ModelError
 from .features import (AXIS_GROUPS, AXIS_MIN_NORM, AXIS_OTHER, CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED,
                        CONTACT_VELOCITY_INPUTS, FPS, GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM,
                        SAMPLE_OFFSETS, STYLE_NAMES)
-from .onnx_format import FLOAT, Node, OnnxFormatError, ValueInfo, read_model, write_model
+from .onnx_format import FLOAT, Node, OnnxFormatError, ValueInfo, encode_model, read_model, write_model
 from .skeleton import BONE_NAMES, CONTACT_SITES
 
 OPSET = 17
@@ -42,6 +42,11 @@ NUM_LAYERS = 3
 OFFSET_TOLERANCE = 1e-4
 STAND_IN_TRAINED_ON = "nothing: random weights (stand-in for tests)"
 STAND_IN_LICENSE = "none needed: a stand-in with random weights, trained on no data"
+
+# 4-bit expert weights (`mann_onnx_bytes(..., int4_experts=True)`): blocks of INT4_BLOCK weights
+# along each column's inputs share one float scale, as onnxruntime's MatMulNBits stores them.
+INT4_BLOCK = 32
+INT4_LEVELS = 7  # codes -7..7 around the zero point 8 (symmetric, so a zero weight stays zero)
 
 # Metadata keys a file must carry, in the order they are checked.
 REQUIRED_KEYS = ("mann.layout_version", "mann.input_dim", "mann.output_dim", "mann.styles",
@@ -231,8 +236,41 @@ def validate_metadata(metadata: dict[str, str], path: str | os.PathLike) -> None
 
 # --------------------------------------------------------------------------- graph
 
-def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]]:
-    """The ONNX nodes and initializers computing the forward pass in the module docstring."""
+def quantise_int4(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, N) float weights as MatMulNBits' 4-bit blocks: codes (N, blocks, INT4_BLOCK // 2)
+    uint8, two per byte, the lower nibble first, and scales (N, blocks) float32, with
+    blocks = ceil(K / INT4_BLOCK) (the last block padded with zeros)."""
+    k, n = w.shape
+    blocks = -(-k // INT4_BLOCK)
+    padded = np.zeros((blocks * INT4_BLOCK, n), np.float32)
+    padded[:k] = w
+    per_block = padded.T.reshape(n, blocks, INT4_BLOCK)
+    scales = np.abs(per_block).max(axis=-1) / INT4_LEVELS
+    safe = np.where(scales > 0, scales, 1.0)[..., None]
+    codes = (np.clip(np.rint(per_block / safe), -INT4_LEVELS, INT4_LEVELS) + 8).astype(np.uint8)
+    return codes[..., 0::2] | (codes[..., 1::2] << 4), scales.astype(np.float32)
+
+
+def dequantise_int4(packed: np.ndarray, scales: np.ndarray, k: int) -> np.ndarray:
+    """The (K, N) float32 weights that `quantise_int4`'s codes and scales stand for."""
+    n, blocks, _ = packed.shape
+    codes = np.empty((n, blocks, INT4_BLOCK), np.float32)
+    codes[..., 0::2], codes[..., 1::2] = packed & 0x0F, packed >> 4
+    return ((codes - 8) * scales[..., None]).reshape(n, -1)[:, :k].T.copy()
+
+
+def int4_expert_weights(weights: MannWeights) -> MannWeights:
+    """`weights` with every expert matrix rounded to the 4-bit blocks the int4 graph stores
+    (what that graph computes with, up to onnxruntime's int8 rounding of the layer inputs)."""
+    rounded = {f"expert{l}_w": dequantise_int4(*quantise_int4(stacked), stacked.shape[0])
+               for l, (stacked, _) in enumerate(weights.expert_layers())}
+    return replace(weights, **rounded)
+
+
+def _mann_graph(weights: MannWeights, int4_experts: bool = False) -> tuple[list[Node], dict[str, np.ndarray]]:
+    """The ONNX nodes and initializers computing the forward pass in the module docstring.
+    int4_experts: the expert layers as onnxruntime's MatMulNBits of 4-bit weights (int8
+    arithmetic: a quarter of the bytes to read per frame; onnxruntime only)."""
     constants = {"blend_axes": np.array([1], np.int64),   # ReduceSum over the experts
                  "expert_axis": np.array([2], np.int64),  # (N, E) -> (N, E, 1)
                  "last_axis": np.array([-1], np.int64),
@@ -263,6 +301,7 @@ def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]
         constants[f"expert{l}_shape"] = np.array([-1, weights.experts, biases.shape[1]], np.int64)
         nodes += [
             # Every expert's output at once, then the blend-weighted sum over experts.
+            _int4_matmul(h, stacked, l, constants) if int4_experts else
             Node("MatMul", [h, f"expert{l}_w"], [f"layer{l}_all"], f"layer{l}_matmul"),
             Node("Reshape", [f"layer{l}_all", f"expert{l}_shape"], [f"layer{l}_split"], f"layer{l}_reshape"),
             Node("Mul", [f"layer{l}_split", "blend_3d"], [f"layer{l}_weighted"], f"layer{l}_weight"),
@@ -301,23 +340,44 @@ def _mann_graph(weights: MannWeights) -> tuple[list[Node], dict[str, np.ndarray]
               Node("Add", ["axis_scale_on", "axis_other"], ["axis_scale"], "axis_scale"),
               Node("Mul", ["y_free", "axis_scale"], ["y"], "unit_axes")]
     arrays = {name: np.asarray(v, np.int64 if name == "gating_indices" else np.float32)
-              for name, v in weights.arrays().items()}
+              for name, v in weights.arrays().items()
+              if not (int4_experts and name.startswith("expert") and name.endswith("_w"))}
     return nodes, {**arrays, **constants}
 
 
-def write_mann_onnx(path: str | os.PathLike, weights: MannWeights, metadata: dict[str, str]) -> None:
-    """Write `weights` as the MANN ONNX graph (input `x` [N, 516], output `y` [N, 367])."""
+def _int4_matmul(h: str, stacked: np.ndarray, layer: int, constants: dict[str, np.ndarray]) -> Node:
+    """h @ expert{layer}_w through 4-bit blocks; adds the codes and scales to `constants`."""
+    codes, scales = quantise_int4(stacked)
+    constants[f"expert{layer}_w_int4"], constants[f"expert{layer}_w_scales"] = codes, scales
+    k, n = stacked.shape
+    # accuracy_level 4: the layer input is rounded to int8 per block and the products summed
+    # in integers, onnxruntime's fastest path on CPUs (2x the float path, measured here).
+    return Node("MatMulNBits", [h, f"expert{layer}_w_int4", f"expert{layer}_w_scales"], [f"layer{layer}_all"],
+                f"layer{layer}_matmul", {"K": k, "N": n, "bits": 4, "block_size": INT4_BLOCK, "accuracy_level": 4},
+                domain="com.microsoft")
+
+
+def _graph_and_io(weights: MannWeights, metadata: dict[str, str], int4_experts: bool) -> dict:
     problem = weights.shape_problem()
     if problem:
         raise ValueError(f"MANN weights do not fit together: {problem}")
     for key, value in (("mann.experts", weights.experts), ("mann.hidden", weights.hidden)):
         if key in metadata and int(metadata[key]) != value:
             raise ValueError(f"metadata {key}={metadata[key]} but the weights have {value}")
-    nodes, initializers = _mann_graph(weights)
-    write_model(path, nodes, initializers,
-                inputs=[ValueInfo("x", FLOAT, ("N", INPUT_DIM))],
-                outputs=[ValueInfo("y", FLOAT, ("N", OUTPUT_DIM))],
-                metadata=metadata, opset=OPSET)
+    nodes, initializers = _mann_graph(weights, int4_experts)
+    return dict(nodes=nodes, initializers=initializers, inputs=[ValueInfo("x", FLOAT, ("N", INPUT_DIM))],
+                outputs=[ValueInfo("y", FLOAT, ("N", OUTPUT_DIM))], metadata=metadata, opset=OPSET,
+                domain_opsets={"com.microsoft": 1} if int4_experts else None)
+
+
+def write_mann_onnx(path: str | os.PathLike, weights: MannWeights, metadata: dict[str, str]) -> None:
+    """Write `weights` as the MANN ONNX graph (input `x` [N, 516], output `y` [N, 367])."""
+    write_model(path, **_graph_and_io(weights, metadata, int4_experts=False))
+
+
+def mann_onnx_bytes(weights: MannWeights, metadata: dict[str, str], int4_experts: bool = False) -> bytes:
+    """The MANN ONNX graph as bytes, for an onnxruntime session built in memory."""
+    return encode_model(**_graph_and_io(weights, metadata, int4_experts))
 
 
 # --------------------------------------------------------------------------- reading

@@ -55,14 +55,20 @@ def stand_in_model_path(experts: int = 8, hidden: int = 512, seed: int = 0) -> P
     return path
 
 
-def open_model(path: str | os.PathLike | None = None, threads: int = 1,
-               backend: str = "auto") -> tuple[Engine, str | None]:
+# What the add-on and the command line run by default: the expert weights in 4-bit blocks,
+# about 3.5x faster per frame than float32 at one wolf, and the evaluation suite's checks
+# pass the same (README "Speed").
+DEFAULT_WEIGHTS = "int4"
+
+
+def open_model(path: str | os.PathLike | None = None, threads: int = 1, backend: str = "auto",
+               weights: str = DEFAULT_WEIGHTS) -> tuple[Engine, str | None]:
     """Load `path`, else the bundled model, else a stand-in. Returns the engine and a
     notice to show the user when the model is a stand-in (None otherwise)."""
     chosen = path
     if path is None:
         path = BUNDLED_MODEL if BUNDLED_MODEL.exists() else stand_in_model_path()
-    engine = load_engine(path, threads=threads, backend=backend)
+    engine = load_engine(path, threads=threads, backend=backend, weights=weights)
     if not engine.is_stand_in:
         return engine, None
     if chosen is None and Path(path) != BUNDLED_MODEL:

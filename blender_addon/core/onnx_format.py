@@ -19,8 +19,8 @@ from typing import Iterator
 import numpy as np
 
 # TensorProto.DataType values this module converts to and from numpy.
-FLOAT, INT32, INT64, FLOAT16, DOUBLE = 1, 6, 7, 10, 11
-_NUMPY_DTYPES = {FLOAT: np.dtype("<f4"), INT32: np.dtype("<i4"), INT64: np.dtype("<i8"),
+FLOAT, UINT8, INT32, INT64, FLOAT16, DOUBLE = 1, 2, 6, 7, 10, 11
+_NUMPY_DTYPES = {FLOAT: np.dtype("<f4"), UINT8: np.dtype("u1"), INT32: np.dtype("<i4"), INT64: np.dtype("<i8"),
                  FLOAT16: np.dtype("<f2"), DOUBLE: np.dtype("<f8")}
 _ONNX_TYPES = {dtype.newbyteorder("="): code for code, dtype in _NUMPY_DTYPES.items()}
 
@@ -42,6 +42,7 @@ class Node:
     outputs: list[str]
     name: str = ""
     attributes: dict[str, object] = field(default_factory=dict)
+    domain: str = ""  # "" = ai.onnx; e.g. "com.microsoft" for onnxruntime's contrib operators
 
 
 @dataclass
@@ -128,6 +129,8 @@ def _encode_node(node: Node) -> bytes:
         parts.append(_str_field(3, node.name))
     parts.append(_str_field(4, node.op_type))
     parts += [_len_field(5, _encode_attribute(k, v)) for k, v in node.attributes.items()]
+    if node.domain:
+        parts.append(_str_field(7, node.domain))
     return b"".join(parts)
 
 
@@ -141,7 +144,9 @@ def _encode_value_info(info: ValueInfo) -> bytes:
 def encode_model(nodes: list[Node], initializers: dict[str, np.ndarray], inputs: list[ValueInfo],
                  outputs: list[ValueInfo], metadata: dict[str, str], *, opset: int = 17,
                  ir_version: int = 8, producer_name: str = "mann_authoring",
-                 graph_name: str = "mann") -> bytes:
+                 graph_name: str = "mann", domain_opsets: dict[str, int] | None = None) -> bytes:
+    """The model as bytes; domain_opsets: the opset versions of the other operator domains
+    its nodes use (e.g. {"com.microsoft": 1})."""
     graph = [_len_field(1, _encode_node(n)) for n in nodes]
     graph.append(_str_field(2, graph_name))
     graph += [_len_field(5, _encode_tensor(k, v)) for k, v in initializers.items()]
@@ -150,6 +155,8 @@ def encode_model(nodes: list[Node], initializers: dict[str, np.ndarray], inputs:
     model = [_int_field(1, ir_version), _str_field(2, producer_name),
              _len_field(7, b"".join(graph)),
              _len_field(8, _str_field(1, "") + _int_field(2, opset))]
+    model += [_len_field(8, _str_field(1, domain) + _int_field(2, version))
+              for domain, version in (domain_opsets or {}).items()]
     model += [_len_field(14, _str_field(1, k) + _str_field(2, v)) for k, v in metadata.items()]
     return b"".join(model)
 
@@ -328,6 +335,8 @@ def _decode_node(buf: memoryview) -> Node:
         elif number == 5:
             key, attr = _decode_attribute(_message(value))
             node.attributes[key] = attr
+        elif number == 7:
+            node.domain = _text(value)
     return node
 
 

@@ -35,7 +35,10 @@ def test_without_preferences_the_bake_uses_the_default_model(empty_blender):
         motion = engine_motion(wolf)
         reference = open_model(None)[0]
         from blender_addon.core.rollout import synthesize
-        direct = synthesize(reference, [bake.path_spec(wolf).timeline()], fps=bake.scene_fps(bpy.context.scene))[0]
+        # The wolf's own settings: Blender stores them as float32, and the 4-bit network's int8
+        # rounding of its layer inputs turns a 1e-8 difference in the control into 1e-4 m.
+        direct = synthesize(reference, [bake.path_spec(wolf).timeline()], fps=bake.scene_fps(bpy.context.scene),
+                            control=wolf.mann.control, correction=wolf.mann.correction)[0]
         np.testing.assert_allclose(motion.positions, direct.positions, atol=1e-6)
         scene = bpy.context.scene
         for i in (0, motion.frames // 2, motion.frames - 1):
