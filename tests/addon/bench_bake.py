@@ -43,6 +43,8 @@ def _arguments():
     parser.add_argument("--insert-frames", type=int, default=0,
                         help="frames to key through keyframe_insert (default: all of the bake)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2, as the add-on)")
+    parser.add_argument("--weights", choices=("int4", "float32"), default="int4",
+                        help="the network's expert weights (default int4, as the add-on)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     return parser.parse_args(sys.argv[1:])
 
@@ -112,6 +114,7 @@ def main() -> int:
 
     wolf, model = _scene(args.seconds, args.fps)
     preferences(bpy.context).threads = args.threads
+    preferences(bpy.context).weights = args.weights.upper()
     bake.engine_for(bpy.context)  # load the model outside the timings (cached per model file)
 
     # 1. The operator, end to end: what the user waits for.
@@ -157,7 +160,7 @@ def main() -> int:
 
     figures = {
         "blender": bpy.app.version_string, "model": os.path.basename(str(model)),
-        "engine": bake.engine_for(bpy.context)[0].backend, "threads": args.threads,
+        "engine": bake.engine_for(bpy.context)[0].backend, "threads": args.threads, "weights": args.weights,
         "path_seconds": job.duration, "scene_fps": args.fps, "frames": frames, "network_frames": network_frames,
         "fcurves": curves, "keys": curves * frames,
         "operator_seconds": operator_seconds, "rollout_seconds": rollout_seconds,
@@ -167,7 +170,7 @@ def main() -> int:
         "keyframe_insert_seconds": insert_seconds, "keyframe_insert_note": insert_note,
         "keyframe_insert_over_fast_keys": insert_seconds / key_write_seconds,
     }
-    print(f"Blender {figures['blender']}, model {figures['model']} ({figures['engine']}, {args.threads} thread(s))")
+    print(f"Blender {figures['blender']}, model {figures['model']} ({figures['engine']}, {args.weights} weights, {args.threads} thread(s))")
     print(f"path: {job.duration:.1f} s at {args.fps} fps = {frames} frames, {network_frames} network frames, "
           f"{figures['keys']} keys on {curves} F-curves")
     print(f"mann.bake operator, total:    {operator_seconds:7.3f} s  "
