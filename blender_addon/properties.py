@@ -72,7 +72,8 @@ def _engine_items(self, context):
         ort = "onnxruntime" if onnxruntime_available() else "onnxruntime (not installed)"
         _ENGINE_ITEMS.extend([("AUTO", "Automatic", "onnxruntime when it can be imported, else numpy"),
                               ("ONNXRUNTIME", ort, "Fast inference with the bundled onnxruntime"),
-                              ("NUMPY", "numpy (fallback)", "Slower pure-numpy inference; the same motion with full-precision weights")])
+                              ("NUMPY", "numpy (fallback)",
+                               "Slower pure-numpy inference; the same motion with full-precision weights")])
     return _ENGINE_ITEMS
 
 
