@@ -424,3 +424,17 @@ def test_int4_onnxruntime_computes_with_the_rounded_weights(loud_model):
 def test_unknown_weights_format_is_refused(stand_in_model):
     with pytest.raises(ValueError, match="weights must be one of"):
         load_engine(stand_in_model, weights="int8")
+
+
+@needs_onnxruntime
+def test_an_onnxruntime_without_the_4bit_kernel_says_to_choose_full_precision(stand_in_model, monkeypatch):
+    import onnxruntime
+
+    def no_kernel(*args, **kwargs):
+        raise RuntimeError("[ONNXRuntimeError] : 9 : NOT_IMPLEMENTED : Could not find an implementation for "
+                           "MatMulNBits(1) node with name 'layer0_matmul'")
+    monkeypatch.setattr(onnxruntime, "InferenceSession", no_kernel)
+    with pytest.raises(ModelError) as error:
+        load_engine(stand_in_model, backend="onnxruntime", weights="int4")
+    assert_one_sentence(str(error.value))
+    assert "4-bit" in str(error.value) and "full-precision" in str(error.value)

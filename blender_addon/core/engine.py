@@ -96,6 +96,9 @@ class OnnxRuntimeEngine(Engine):
             self._session = ort.InferenceSession(source, sess_options=options,
                                                  providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types for bad files
+            if weights == "int4":  # the file itself was read above: this onnxruntime lacks the 4-bit kernel
+                raise ModelError(f"This onnxruntime cannot run the 4-bit weights ({_short_reason(exc)}); "
+                                 "choose full-precision weights instead.") from None
             raise ModelError(f"Model file '{shown}' is not a readable ONNX model ({_short_reason(exc)}).") from None
         metadata = self._session.get_modelmeta().custom_metadata_map
         validate_metadata(metadata, shown)
