@@ -72,6 +72,13 @@ def _short_reason(exc: Exception) -> str:
     return text if len(text) <= 160 else text[:157] + "..."
 
 
+def _validated_weights(path: str | os.PathLike) -> tuple[MannWeights, dict[str, str]]:
+    """A model file's weights and metadata, the layout checked before the weights are."""
+    initializers, metadata, _ = read_mann_file(path)
+    validate_metadata(metadata, path)
+    return mann_weights_from_initializers(initializers, metadata, path), metadata
+
+
 class OnnxRuntimeEngine(Engine):
     """onnxruntime on the file itself, or (weights "int4") on the same graph built in memory
     with 4-bit expert layers (MatMulNBits, int8 arithmetic)."""
@@ -83,10 +90,7 @@ class OnnxRuntimeEngine(Engine):
         shown = check_model_file(path)
         source = shown
         if weights == "int4":
-            initializers, metadata, _ = read_mann_file(shown)
-            validate_metadata(metadata, shown)
-            source = mann_onnx_bytes(mann_weights_from_initializers(initializers, metadata, shown), metadata,
-                                     int4_experts=True)
+            source = mann_onnx_bytes(*_validated_weights(shown), int4_experts=True)
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -129,10 +133,9 @@ class NumpyEngine(Engine):
     backend = "numpy"
 
     def __init__(self, path: str | os.PathLike, weights: str = "float32"):
-        initializers, metadata, _ = read_mann_file(path)
-        validate_metadata(metadata, path)
+        model_weights, metadata = _validated_weights(path)
         super().__init__(path, metadata, weights)
-        self.weights: MannWeights = mann_weights_from_initializers(initializers, metadata, path)
+        self.weights: MannWeights = model_weights
         if weights == "int4":
             self.weights = int4_expert_weights(self.weights)
 

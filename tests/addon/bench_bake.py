@@ -33,6 +33,9 @@ if str(REPO) not in sys.path:
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
+from blender_addon.core.engine import WEIGHTS  # noqa: E402
+from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
+
 ADDON = "blender_addon"
 
 
@@ -43,8 +46,8 @@ def _arguments():
     parser.add_argument("--insert-frames", type=int, default=0,
                         help="frames to key through keyframe_insert (default: all of the bake)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2, as the add-on)")
-    parser.add_argument("--weights", choices=("int4", "float32"), default="int4",
-                        help="the network's expert weights (default int4, as the add-on)")
+    parser.add_argument("--weights", choices=WEIGHTS, default=DEFAULT_WEIGHTS,
+                        help=f"the network's expert weights (default {DEFAULT_WEIGHTS}, as the add-on)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     return parser.parse_args(sys.argv[1:])
 
