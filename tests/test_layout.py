@@ -163,6 +163,8 @@ def test_carry_forward_of_chosen_parts():
     assert not features.carry_forward_matrix(()).any()
     with pytest.raises(ValueError):
         features.carry_forward_matrix(("contacts",))
+    carried_columns = full.any(axis=0)
+    assert set(features.output_quantities()[carried_columns]) == set(features.CARRIED_QUANTITIES)
 
 
 def test_unit_axes_scales_every_forward_and_up_vector_and_nothing_else():

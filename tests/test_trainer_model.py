@@ -15,18 +15,19 @@ from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
 from blender_addon.core.features import (CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,  # noqa: E402
                                          INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
-                                         STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix)
+                                         STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
+                                         output_quantities)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
 from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
 from trainer import export as export_module  # noqa: E402
 from trainer.dataset import Dataset, DatasetError  # noqa: E402
 from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError,  # noqa: E402
-                            TrainConfig, load_config)
+                            TrainConfig, load_config, replace_settings)
 from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
-from trainer.train import (MODEL_CARRIED_PARTS, fed_back_input, load_checkpoint,  # noqa: E402
+from trainer.train import (carry_matrix, fed_back_input, load_checkpoint,  # noqa: E402
                            model_from_checkpoint, normalisation, rollout_starts, train)
 
 GROUPS = 6
@@ -179,7 +180,8 @@ def test_split_is_by_clip_and_statistics_come_from_training_rows(trained, datase
     data = Dataset.load(dataset)
     train_rows = ~np.isin(data.group_names[data.group], val_groups)
     # The network learns the change from the carried-forward input, normalised over the training rows.
-    carry = carry_forward_matrix(MODEL_CARRIED_PARTS)
+    carry = carry_forward_matrix(("traj", "bones"))  # carry_forward 1.0: the pose and future trajectory whole
+    np.testing.assert_array_equal(carry_matrix(tiny_config(carry_forward=1.0)), carry)
     expected = normalisation(data.X[train_rows], data.Y[train_rows] - data.X[train_rows] @ carry)
     model = model_from_checkpoint(ckpt)
     for name, value in expected.items():
@@ -512,13 +514,48 @@ def test_fine_tuning_starts_from_a_checkpoint_of_the_same_data_only(trained, dat
                     dataset, tmp_path / "tuned", resume=False)
     tuned = load_checkpoint(tmp_path / "tuned" / "last.pt")
     # With a vanishing learning rate the fine-tuned weights are the source's (MANN's init is not).
-    for name in ("expert0_w", "gate2_w"):
+    for name in ("expert0_w", "gate2_w", "expert2_w", "expert2_b"):
         assert torch.allclose(tuned["model"][name], source["model"][name], atol=1e-5)
     assert summary["val_loss"] == pytest.approx(source["val_loss"], rel=1e-3)
-    with pytest.raises(ConfigError) as other_skip:
-        train(tiny_config(carry_forward=0.5, epochs=1, init_from=str(out / "last.pt")), dataset, tmp_path / "bad",
+
+    # Another skip: the model keeps its own skip and output statistics, and the output layer is
+    # rescaled so that the network's share of the raw output starts as the source's.
+    train(tiny_config(carry_forward=0.5, epochs=1, learning_rate=1e-9, weight_decay=0.0,
+                      init_from=str(out / "last.pt")), dataset, tmp_path / "half", resume=False)
+    a, b = (model_from_checkpoint(load_checkpoint(d / "last.pt")).eval() for d in (out, tmp_path / "half"))
+    np.testing.assert_allclose(b.carry_w.numpy(), 0.5 * a.carry_w.numpy())
+    assert not torch.allclose(a.y_std, b.y_std)
+    x = torch.from_numpy(Dataset.load(dataset).X[:64])
+    with torch.no_grad():
+        network_a, network_b = (m(m.normalise(x)) * m.y_std + m.y_mean for m in (a, b))
+    torch.testing.assert_close(network_b, network_a, atol=1e-4, rtol=1e-4)
+
+    other_data = write_dataset(tmp_path / "other.npz", seed=5)
+    with pytest.raises(ConfigError) as other_split:
+        train(tiny_config(carry_forward=1.0, epochs=1, init_from=str(out / "last.pt")), other_data, tmp_path / "bad",
               resume=False)
-    assert one_sentence(other_skip.value)
+    assert one_sentence(other_split.value)
     with pytest.raises(CheckpointError):
         train(tiny_config(carry_forward=1.0, epochs=1, init_from=str(tmp_path / "none.pt")), dataset,
               tmp_path / "bad2", resume=False)
+
+
+def test_per_quantity_carry_and_loss_weights(dataset, tmp_path):
+    config = tiny_config(carry_forward=0.9, carry_quantities="bone_fwd=1, bone_up=1,root_move=0.5",
+                         loss_weights={"root_move": 4})
+    assert config.carry_quantities == {"bone_fwd": 1.0, "bone_up": 1.0, "root_move": 0.5}
+    carry, quantity = carry_matrix(config), output_quantities()
+    column = carry.max(axis=0)
+    assert np.all(column[np.isin(quantity, ("bone_fwd", "bone_up"))] == 1.0)
+    assert np.all(column[np.isin(quantity, ("bone_pos", "bone_vel", "traj_pos"))] == pytest.approx(0.9))
+    assert np.all(column[quantity == "root_move"] == 0.5) and np.all(column[quantity == "root_turn"] == 0)
+    weighted = train(replace_settings(config, {"epochs": 1}), dataset, tmp_path / "weighted", resume=False)
+    plain = train(replace_settings(config, {"epochs": 1, "loss_weights": {}}), dataset, tmp_path / "plain",
+                  resume=False)
+    assert weighted["train_loss"] > plain["train_loss"]  # the root motion's error counts 4x
+    assert weighted["val_loss"] != plain["val_loss"]      # validation is unweighted, but the training differed
+    for bad in ({"carry_quantities": "contact=1"}, {"carry_quantities": "bone_pos=1.5"},
+                {"carry_quantities": "bone_pos"}, {"loss_weights": "root_move=-1"}, {"loss_weights": "hips=2"}):
+        with pytest.raises(ConfigError) as error:
+            tiny_config(**bad)
+        assert one_sentence(error.value)

@@ -17,6 +17,7 @@ import typing
 from dataclasses import asdict, dataclass, field, fields
 
 from blender_addon.core.errors import MannError
+from blender_addon.core.features import CARRIED_QUANTITIES, output_quantities
 from blender_addon.core.mann_model import GATING_HIDDEN
 
 
@@ -51,9 +52,13 @@ class TrainConfig:
     # fade (by 1 - carry_forward a frame) instead of piling up: with the full copy (tried
     # 2026-12-12) the wolf's hips sank into the ground within seconds, and under rollout
     # training too its bone positions drift off the body. The root motion is
-    # always learned whole: its input velocity is the previous step's motion, a loop of gain
-    # one at run time. 0: no skip (the thesis).
+    # learned whole unless carry_quantities says otherwise: its input velocity is the previous
+    # step's motion, a loop of gain one at run time. 0: no skip (the thesis).
     carry_forward: float = 0.0
+    # Per output quantity (features.output_quantities), a carry factor in place of carry_forward,
+    # e.g. {"bone_fwd": 1.0, "bone_up": 1.0}: the trajectory and the bones' axes can be carried
+    # whole and stay stable, the positions cannot. root_move carries the root sample's velocity.
+    carry_quantities: dict[str, float] = field(default_factory=dict)
     # Gaussian noise (in units of each input's std) added to the training inputs, skip
     # included: a model that carries its input forward then learns to pull a drifted
     # state back instead of copying it, as its own rollouts never see clean inputs.
@@ -67,8 +72,10 @@ class TrainConfig:
     # 0 draws every window alike; 0.5 draws standing on the hind legs (under 2 % of the data)
     # about 5x as often as its share. Epochs keep their length.
     style_balance: float = 0.0
+    # A factor on each named output quantity's share of the loss (default 1 each).
+    loss_weights: dict[str, float] = field(default_factory=dict)
     # Start from this checkpoint's weights (fine-tuning; a fresh optimiser and schedule). It must
-    # have been trained on the same dataset and split with the same skip; empty: MANN's init.
+    # have been trained on the same dataset and split; its skip may differ. Empty: MANN's init.
     init_from: str = ""
     # optimisation
     epochs: int = 150                    # = 10 + 20 + 40 + 80: ends at the bottom of the 4th cosine cycle
@@ -105,6 +112,14 @@ class TrainConfig:
              f"gating_hidden must be {GATING_HIDDEN}, as the model file format fixes it, not {self.gating_hidden}.")
         need(0 <= self.dropout < 1, f"dropout must be in [0, 1), not {self.dropout}.")
         need(0 <= self.carry_forward <= 1, f"carry_forward must be in [0, 1], not {self.carry_forward}.")
+        quantities = set(output_quantities().tolist())
+        for name, value in self.carry_quantities.items():
+            need(name in CARRIED_QUANTITIES, f"carry_quantities can name only {', '.join(CARRIED_QUANTITIES)}, "
+                                               f"not '{name}'.")
+            need(0 <= value <= 1, f"carry_quantities {name} must be in [0, 1], not {value}.")
+        for name, value in self.loss_weights.items():
+            need(name in quantities, f"loss_weights can name only {', '.join(sorted(quantities))}, not '{name}'.")
+            need(value >= 0, f"loss_weights {name} must not be negative, not {value}.")
         need(self.input_noise >= 0, f"input_noise must not be negative, not {self.input_noise}.")
         need(1 <= self.rollout_steps <= self.batch_size,
              f"rollout_steps must be between 1 and batch_size ({self.batch_size}), not {self.rollout_steps}.")
@@ -180,10 +195,15 @@ def _coerce(name: str, kind, value):
         if typing.get_origin(kind) is list:
             items = [v.strip() for v in value.split(",")] if text else list(value)
             return [str(v) for v in items if str(v)]
+        if typing.get_origin(kind) is dict:  # a table, or "name=value,name=value"
+            pairs = [item.split("=") for item in value.split(",") if item.strip()] if text else list(value.items())
+            if any(len(pair) != 2 for pair in pairs):
+                raise ValueError
+            return {str(k).strip(): _coerce(name, float, v) for k, v in pairs}
     except (ValueError, TypeError):
         pass
-    raise ConfigError(f"Training setting '{name}' must be {getattr(kind, '__name__', 'a list of names')}, "
-                      f"not {value!r}.")
+    shown = {list: "a list of names", dict: "a table of name = number"}.get(typing.get_origin(kind))
+    raise ConfigError(f"Training setting '{name}' must be {shown or kind.__name__}, not {value!r}.")
 
 
 def replace_settings(config: TrainConfig, values: dict) -> TrainConfig:

@@ -31,13 +31,14 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
-                                         carry_forward_matrix, contact_carry_matrix, input_contacts)
+                                         carry_forward_matrix, contact_carry_matrix, input_contacts,
+                                         output_quantities)
+from blender_addon.core.mann_model import NUM_LAYERS
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError
 from .model import MANN
 
 CHECKPOINT_FORMAT = "mann-trainer-checkpoint"
-MODEL_CARRIED_PARTS = ("traj", "bones")  # scaled by config.carry_forward (which says why not the root)
 CHECKPOINT_VERSION = 1
 
 
@@ -234,17 +235,44 @@ def style_weights(styles: np.ndarray, balance: float) -> np.ndarray:
     return np.power(share[style], -balance) if len(style) else np.zeros(0)
 
 
+def carry_matrix(config: TrainConfig) -> np.ndarray:
+    """(516, 367) the skip the network learns the change from: carry_forward x the pose and
+    future trajectory, and carry_quantities' factors for the quantities it names."""
+    quantity = output_quantities()
+    factor = np.where(np.isin(quantity, ("root_move", "root_turn", "contact")), 0.0, config.carry_forward)
+    for name, value in config.carry_quantities.items():
+        factor[quantity == name] = value
+    return carry_forward_matrix() * factor.astype(np.float32)
+
+
+def loss_weights(config: TrainConfig) -> np.ndarray:
+    """(367,) each output's factor in the loss."""
+    quantity, weights = output_quantities(), np.ones(OUTPUT_DIM, np.float32)
+    for name, value in config.loss_weights.items():
+        weights[quantity == name] = value
+    return weights
+
+
+@torch.no_grad()
 def initial_weights(model: MANN, path: str) -> None:
-    """Load a checkpoint's weights into a freshly built model that must match it: the same
-    normalisation (so the same dataset and split) and the same skip."""
+    """Load a checkpoint's network into a freshly built model of the same input normalisation
+    (so the same dataset and split). The model keeps its own skip and output normalisation;
+    the last layer is rescaled to them, so the network's share of the output starts as the
+    checkpoint's (exactly so where the skip is the same)."""
     source = load_checkpoint(path)["model"]
-    for name in ("x_mean", "x_std", "y_mean", "y_std", "carry_w", "contact_w"):
-        mine = getattr(model, name).cpu()
-        theirs = source.get(name, torch.zeros_like(mine))
-        if theirs.shape != mine.shape or not torch.allclose(theirs, mine, rtol=1e-5, atol=1e-6):
-            raise ConfigError(f"'{path}' was trained with another {name} (dataset, split or carry_forward); "
-                              "fine-tune only from a checkpoint of the same data and skip.")
+    for name in ("x_mean", "x_std"):
+        if not torch.allclose(source[name], getattr(model, name).cpu(), rtol=1e-5, atol=1e-6):
+            raise ConfigError(f"'{path}' was trained on another dataset or split (its {name} differs); "
+                              "fine-tune only from a checkpoint of the same data.")
+    own = {name: getattr(model, name).clone() for name in ("y_mean", "y_std", "carry_w", "contact_w")}
     model.load_checkpoint_state(source)
+    scale = model.y_std / own["y_std"].cpu()
+    shift = (model.y_mean - own["y_mean"].cpu()) / own["y_std"].cpu()
+    weight, bias = getattr(model, f"expert{NUM_LAYERS - 1}_w"), getattr(model, f"expert{NUM_LAYERS - 1}_b")
+    weight.copy_((weight.view(weight.shape[0], model.experts, -1) * scale).view_as(weight))
+    bias.copy_(bias * scale + shift)  # the blend weights sum to 1, so shifting every expert shifts the output
+    for name, value in own.items():
+        getattr(model, name).copy_(value)
 
 
 def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
@@ -349,15 +377,17 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
 
-    carry = config.carry_forward * carry_forward_matrix(MODEL_CARRIED_PARTS)
-    contact_carry = contact_carry_matrix() * (config.carry_forward > 0)
+    carry = carry_matrix(config)
+    contact_carry = contact_carry_matrix() * bool(carry.any())
     # What the network learns: the change from the carried-forward input.
     targets = data.Y - data.X @ carry - input_contacts(data.X) @ contact_carry
     stats = normalisation(data.X[train_rows], targets[train_rows])
     # The loss weighs each output's error by the spread of the output itself, not of the change
     # the network learns: the evaluation's yardstick. (Scaled by the change's much smaller
     # spread, a pose drifting a centimetre in a rollout would drown every other error.)
+    # loss_weights then weigh quantities up or down.
     loss_scale = torch.from_numpy(stats["y_std"] / safe_std(data.Y[train_rows]).astype(np.float32)).to(device)
+    train_loss_scale = loss_scale * torch.from_numpy(np.sqrt(loss_weights(config))).to(device)
     model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs, seed=config.seed)
     model.set_carry_forward(carry, contact_carry)
     model.set_normalisation(**stats)
@@ -422,12 +452,12 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 x = x + config.input_noise * torch.randn_like(x)
             prediction = net(x)
             target = moved_target(rows, x) if config.input_noise > 0 else y_train[rows]
-            loss = scaled_mse(prediction, target, loss_scale)
+            loss = scaled_mse(prediction, target, train_loss_scale)
             for step in range(1, config.rollout_steps):
                 rows = rows + 1
                 x = fed_back_input(model, x_train[rows], x, prediction)
                 prediction = net(x)
-                loss = loss + scaled_mse(prediction, moved_target(rows, x), loss_scale)
+                loss = loss + scaled_mse(prediction, moved_target(rows, x), train_loss_scale)
             loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()

@@ -236,6 +236,10 @@ def carry_forward_matrix(parts=CARRIED_PARTS) -> np.ndarray:
     return matrix
 
 
+# The output quantities that carry_forward_matrix copies from the input.
+CARRIED_QUANTITIES = ("traj_pos", "traj_dir", "traj_vel", "bone_pos", "bone_fwd", "bone_up", "bone_vel", "root_move")
+
+
 def output_quantities() -> np.ndarray:
     """(367,) the quantity each output column measures (one unit, one kind of thing): traj_pos,
     traj_dir, traj_vel, bone_pos, bone_fwd, bone_up, bone_vel, root_move, root_turn, contact."""
