@@ -559,3 +559,28 @@ def test_per_quantity_carry_and_loss_weights(dataset, tmp_path):
         with pytest.raises(ConfigError) as error:
             tiny_config(**bad)
         assert one_sentence(error.value)
+
+
+def test_reproduce_trains_a_preset_then_its_fine_tune(tmp_path, monkeypatch, capsys):
+    from trainer import __main__ as cli
+    from trainer import config as config_module
+    tiny = dict(experts=2, hidden=32, epochs=2, batch_size=32, learning_rate=1e-3, validation_fraction=0.34,
+                seed=7, carry_forward=0.9)
+    monkeypatch.setitem(config_module.PRESETS, "tiny", tiny)
+    monkeypatch.setitem(config_module.PRESETS, "tiny-tune", {**tiny, "epochs": 1, "carry_quantities": {"bone_up": 1.0}})
+    monkeypatch.setitem(config_module.FINE_TUNES, "tiny", "tiny-tune")
+    work = tmp_path / "work"
+    work.mkdir()
+    write_dataset(work / "dataset.npz")  # present, so reproduce skips preparing it from BVH clips
+    assert cli.main(["reproduce", "--work", str(work), "--out", str(tmp_path / "m.onnx"), "--preset", "tiny",
+                     "--progress", "false", "--threads", "1"]) == 0
+    first, tuned = load_checkpoint(work / "train" / "last.pt"), load_checkpoint(work / "tiny-tune" / "best.pt")
+    assert first["epoch"] == 2 and tuned["epoch"] == 1
+    assert tuned["config"]["init_from"] == str(work / "train" / "best.pt") and tuned["config"]["threads"] == 1
+    assert tuned["config"]["carry_quantities"] == {"bone_up": 1.0}
+    # The exported model is the fine-tune's.
+    exported = NumpyEngine(str(tmp_path / "m.onnx"))
+    x = Dataset.load(work / "dataset.npz").X[:16]
+    with torch.no_grad():
+        expected = model_from_checkpoint(tuned).eval().forward_raw(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(exported.run(x), expected, atol=1e-4)

@@ -164,6 +164,9 @@ PRESETS = {
     "wolf": {"batch_size": 1024, "learning_rate": 5e-4, "carry_forward": 0.9, "rollout_steps": 8, "epochs": 30},
 }
 
+# `python -m trainer reproduce --preset P` then fine-tunes P's best checkpoint with FINE_TUNES[P].
+FINE_TUNES: dict[str, str] = {}
+
 
 def _field_types() -> dict[str, object]:
     hints = typing.get_type_hints(TrainConfig)
