@@ -518,17 +518,14 @@ def test_fine_tuning_starts_from_a_checkpoint_of_the_same_data_only(trained, dat
         assert torch.allclose(tuned["model"][name], source["model"][name], atol=1e-5)
     assert summary["val_loss"] == pytest.approx(source["val_loss"], rel=1e-3)
 
-    # Another skip: the model keeps its own skip and output statistics, and the output layer is
-    # rescaled so that the network's share of the raw output starts as the source's.
+    # Another skip: the model keeps its own skip and output statistics and takes the network.
     train(tiny_config(carry_forward=0.5, epochs=1, learning_rate=1e-9, weight_decay=0.0,
                       init_from=str(out / "last.pt")), dataset, tmp_path / "half", resume=False)
-    a, b = (model_from_checkpoint(load_checkpoint(d / "last.pt")).eval() for d in (out, tmp_path / "half"))
-    np.testing.assert_allclose(b.carry_w.numpy(), 0.5 * a.carry_w.numpy())
-    assert not torch.allclose(a.y_std, b.y_std)
-    x = torch.from_numpy(Dataset.load(dataset).X[:64])
-    with torch.no_grad():
-        network_a, network_b = (m(m.normalise(x)) * m.y_std + m.y_mean for m in (a, b))
-    torch.testing.assert_close(network_b, network_a, atol=1e-4, rtol=1e-4)
+    half = load_checkpoint(tmp_path / "half" / "last.pt")["model"]
+    np.testing.assert_allclose(half["carry_w"].numpy(), 0.5 * source["model"]["carry_w"].numpy())
+    assert not torch.allclose(half["y_std"], source["model"]["y_std"])
+    for name in ("expert0_w", "gate2_w", "expert2_w", "expert2_b"):
+        assert torch.allclose(half[name], source["model"][name], atol=1e-5)
 
     other_data = write_dataset(tmp_path / "other.npz", seed=5)
     with pytest.raises(ConfigError) as other_split:
@@ -560,27 +557,3 @@ def test_per_quantity_carry_and_loss_weights(dataset, tmp_path):
             tiny_config(**bad)
         assert one_sentence(error.value)
 
-
-def test_reproduce_trains_a_preset_then_its_fine_tune(tmp_path, monkeypatch, capsys):
-    from trainer import __main__ as cli
-    from trainer import config as config_module
-    tiny = dict(experts=2, hidden=32, epochs=2, batch_size=32, learning_rate=1e-3, validation_fraction=0.34,
-                seed=7, carry_forward=0.9)
-    monkeypatch.setitem(config_module.PRESETS, "tiny", tiny)
-    monkeypatch.setitem(config_module.PRESETS, "tiny-tune", {**tiny, "epochs": 1, "carry_quantities": {"bone_up": 1.0}})
-    monkeypatch.setitem(config_module.FINE_TUNES, "tiny", "tiny-tune")
-    work = tmp_path / "work"
-    work.mkdir()
-    write_dataset(work / "dataset.npz")  # present, so reproduce skips preparing it from BVH clips
-    assert cli.main(["reproduce", "--work", str(work), "--out", str(tmp_path / "m.onnx"), "--preset", "tiny",
-                     "--progress", "false", "--threads", "1"]) == 0
-    first, tuned = load_checkpoint(work / "train" / "last.pt"), load_checkpoint(work / "tiny-tune" / "best.pt")
-    assert first["epoch"] == 2 and tuned["epoch"] == 1
-    assert tuned["config"]["init_from"] == str(work / "train" / "best.pt") and tuned["config"]["threads"] == 1
-    assert tuned["config"]["carry_quantities"] == {"bone_up": 1.0}
-    # The exported model is the fine-tune's.
-    exported = NumpyEngine(str(tmp_path / "m.onnx"))
-    x = Dataset.load(work / "dataset.npz").X[:16]
-    with torch.no_grad():
-        expected = model_from_checkpoint(tuned).eval().forward_raw(torch.from_numpy(x)).numpy()
-    np.testing.assert_allclose(exported.run(x), expected, atol=1e-4)

@@ -70,7 +70,7 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="blender_addon/models/mann_wolf.onnx")
     rep.add_argument("--config", help="JSON/TOML file of TrainConfig overrides")
     rep.add_argument("--preset", default="wolf",
-                     help="training preset (default wolf, the shipped model's; it is then fine-tuned as FINE_TUNES says)")
+                     help="training preset (default wolf, the shipped model's)")
     return p
 
 
@@ -120,21 +120,13 @@ def _evaluate(args, extra) -> None:
 def _reproduce(args, extra) -> None:
     from .bvh import list_bvh
     from .dataset import build_dataset
-    from .config import FINE_TUNES, RUN_SETTINGS, parse_overrides
     from .export import export_command
     from .train import train_command
     work = Path(args.work)
     dataset = work / "dataset.npz"
     if not dataset.exists():
         build_dataset(list_bvh(args.bvh or default_bvh_dir()), labels_dir=work / "labels").save(dataset)
-    overrides = parse_overrides(extra)
-    result = train_command(dataset, work / "train", args.config, overrides, args.preset, resume=True)
-    tune = FINE_TUNES.get(args.preset)
-    if tune:  # the preset's second stage, from the first's best checkpoint, run as the first was run
-        running = {k: v for k, v in overrides.items() if k.replace("-", "_") in RUN_SETTINGS
-                   and k.replace("-", "_") not in ("epochs", "out_dir")}
-        result = train_command(dataset, work / tune, None, {**running, "init_from": result["best"]}, tune,
-                               resume=True)
+    result = train_command(dataset, work / "train", args.config, extra, args.preset, resume=True)
     print(json.dumps(export_command(result["best"], args.out, TRAINED_ON, LICENSE, dataset=dataset), indent=2))
 
 

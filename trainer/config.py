@@ -164,8 +164,14 @@ PRESETS = {
     "wolf": {"batch_size": 1024, "learning_rate": 5e-4, "carry_forward": 0.9, "rollout_steps": 8, "epochs": 30},
 }
 
-# `python -m trainer reproduce --preset P` then fine-tunes P's best checkpoint with FINE_TUNES[P].
-FINE_TUNES: dict[str, str] = {}
+# A second stage for the wolf run (--init-from its best.pt): 8 epochs (one cosine cycle)
+# carrying the future trajectory and the bones' forward and up vectors whole (positions and
+# velocities still leak at 0.9; carried whole they drift off the body). Better one frame
+# ahead (overall 0.610 of the baseline against 0.624; sit 0.86, stand 1.006) and in foot
+# sliding, mixed in rollouts (README "Known limits"), so not shipped.
+PRESETS["wolf-tune"] = {**PRESETS["wolf"], "epochs": 8, "restart_epochs": 8, "learning_rate": 3e-4,
+                        "carry_quantities": {"traj_pos": 1.0, "traj_dir": 1.0, "traj_vel": 1.0,
+                                             "bone_fwd": 1.0, "bone_up": 1.0}}
 
 
 def _field_types() -> dict[str, object]:

@@ -33,7 +33,6 @@ from tqdm import tqdm
 from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
-from blender_addon.core.mann_model import NUM_LAYERS
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError
 from .model import MANN
@@ -253,26 +252,20 @@ def loss_weights(config: TrainConfig) -> np.ndarray:
     return weights
 
 
-@torch.no_grad()
 def initial_weights(model: MANN, path: str) -> None:
     """Load a checkpoint's network into a freshly built model of the same input normalisation
-    (so the same dataset and split). The model keeps its own skip and output normalisation;
-    the last layer is rescaled to them, so the network's share of the output starts as the
-    checkpoint's (exactly so where the skip is the same)."""
+    (so the same dataset and split). The model keeps its own skip and output normalisation, so
+    the skip may differ: the network's normalised output carries over as it is. (Rescaling the
+    output layer to keep the network's share of the raw output the same instead adds the
+    checkpoint's share of a quantity to a skip that now carries it whole; measured worse,
+    2026-12-12.)"""
     source = load_checkpoint(path)["model"]
     for name in ("x_mean", "x_std"):
         if not torch.allclose(source[name], getattr(model, name).cpu(), rtol=1e-5, atol=1e-6):
             raise ConfigError(f"'{path}' was trained on another dataset or split (its {name} differs); "
                               "fine-tune only from a checkpoint of the same data.")
     own = {name: getattr(model, name).clone() for name in ("y_mean", "y_std", "carry_w", "contact_w")}
-    model.load_checkpoint_state(source)
-    scale = model.y_std / own["y_std"].cpu()
-    shift = (model.y_mean - own["y_mean"].cpu()) / own["y_std"].cpu()
-    weight, bias = getattr(model, f"expert{NUM_LAYERS - 1}_w"), getattr(model, f"expert{NUM_LAYERS - 1}_b")
-    weight.copy_((weight.view(weight.shape[0], model.experts, -1) * scale).view_as(weight))
-    bias.copy_(bias * scale + shift)  # the blend weights sum to 1, so shifting every expert shifts the output
-    for name, value in own.items():
-        getattr(model, name).copy_(value)
+    model.load_checkpoint_state({**source, **own})
 
 
 def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
