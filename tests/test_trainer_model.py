@@ -271,6 +271,8 @@ def test_config_layers_defaults_preset_file_and_overrides(tmp_path):
     (tmp_path / "c.json").write_text(json.dumps({"hidden": 256, "dropout_inputs": False}))
     config = load_config(tmp_path / "c.toml", ["--epochs", "30", "--device=cpu", "--weight-decay", "0"])
     assert config.batch_size == PRESETS["fast"]["batch_size"] and config.epochs == 30 and config.device == "cpu"
+    for name in PRESETS:  # every preset is a valid setting
+        assert load_config(preset=name).to_dict().items() >= PRESETS[name].items()
     assert config.validation_groups == ["a", "b"] and config.weight_decay == 0.0
     config = load_config(tmp_path / "c.json", {"validation_groups": "x, y"})
     assert config.hidden == 256 and not config.dropout_inputs and config.validation_groups == ["x", "y"]
