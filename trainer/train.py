@@ -238,7 +238,7 @@ def carry_matrix(config: TrainConfig) -> np.ndarray:
     """(516, 367) the skip the network learns the change from: carry_forward x the pose and
     future trajectory, and carry_quantities' factors for the quantities it names."""
     quantity = output_quantities()
-    factor = np.where(np.isin(quantity, ("root_move", "root_turn", "contact")), 0.0, config.carry_forward)
+    factor = config.carry_forward * carry_forward_matrix(("traj", "bones")).max(axis=0)
     for name, value in config.carry_quantities.items():
         factor[quantity == name] = value
     return carry_forward_matrix() * factor.astype(np.float32)
