@@ -72,6 +72,10 @@ BAD_PATHS = {
                                                        {"position": [1, 0, 0]}]},
     "negative motion time": {"version": 1, "control_points": [{"position": [0, 0, 0], "motion_time": -2},
                                                               {"position": [1, 0, 0]}]},
+    "integer of 400 digits": '{"version": 1, "control_points": [{"position": [%s, 0, 0]}, {"position": [1, 0, 0]}]}'
+                             % ("9" * 400),
+    "100,000 nested brackets": "[" * 100_000 + "]" * 100_000,
+    "time interval below the add-on's": {**good_path(), "time_interval": 0.001},
 }
 
 
@@ -81,11 +85,19 @@ def test_bad_paths_fail_with_one_sentence(tmp_path, stand_in_model, case):
     path = tmp_path / "p.json" if doc is None else write_json(tmp_path / "p.json", doc)
     out = tmp_path / "poses.npz"
     result = run_cli("synthesize", path, "--out", out, "--model", stand_in_model)
-    assert result.returncode != 0
+    assert result.returncode == 2
     assert "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and lines[0].endswith("."), result.stderr
     assert not out.exists()
+
+
+def test_a_path_file_with_a_byte_order_mark_synthesizes(tmp_path, stand_in_model):
+    path = tmp_path / "notepad.json"
+    path.write_bytes(b"\xef\xbb\xbf" + json.dumps(good_path()).encode("utf-8"))
+    result = run_cli("synthesize", path, "--out", tmp_path / "poses.npz", "--model", stand_in_model)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "poses.npz").exists()
 
 
 @pytest.mark.parametrize("case", ["missing", "garbage", "truncated", "wrong layout"])

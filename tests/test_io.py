@@ -6,6 +6,7 @@ import pytest
 
 from blender_addon.core.errors import PathError
 from blender_addon.core.io import parse_path, path_to_json, read_path, write_path
+from blender_addon.core.timeline import TIME_INTERVAL_MAX, TIME_INTERVAL_MIN
 
 
 def _doc(**overrides):
@@ -42,7 +43,15 @@ def test_missing_styles_are_zero():
     (lambda d: d["control_points"][1]["styles"].update(run=1.0), "unknown style 'run'"),
     (lambda d: d["control_points"][1]["styles"].update(sit=1.5), "between 0 and 1"),
     (lambda d: d["control_points"][1].update(motion_time=-1), "negative motion_time"),
-    (lambda d: d.update(time_interval=0), "must be positive"),
+    (lambda d: d.update(time_interval=0), "between 0.05 and 3600 seconds"),
+    (lambda d: d.update(time_interval=0.001), "between 0.05 and 3600 seconds, not 0.001"),
+    (lambda d: d.update(time_interval=4000), "between 0.05 and 3600 seconds, not 4000"),
+    (lambda d: d["control_points"][0].update(position=[10 ** 400, 0, 0]), "an integer of 401 digits"),
+    (lambda d: d["control_points"][1].update(motion_time=-10 ** 400), "an integer of 401 digits"),
+    (lambda d: d.update(time_interval=10 ** 400), "an integer of 401 digits"),
+    (lambda d: d["control_points"][0].update(position=[[[0]], 0, 0]), "not a list"),
+    (lambda d: d["control_points"][0].update(position=["x" * 5000, 0, 0]), "not a string"),
+    (lambda d: d["control_points"][0].update(name=["Point"]), "'name' must be a string"),
     (lambda d: d.update(cyclic="yes"), "true or false"),
     (lambda d: d.pop("control_points"), "no 'control_points'"),
 ])
@@ -68,6 +77,38 @@ def test_file_errors(tmp_path):
     (tmp_path / "list.json").write_text(json.dumps([1, 2]))
     with pytest.raises(PathError, match="JSON object"):
         read_path(tmp_path / "list.json")
+
+
+def test_the_time_interval_range_ends_are_allowed():
+    for interval in (TIME_INTERVAL_MIN, TIME_INTERVAL_MAX):
+        assert parse_path(_doc(time_interval=interval)).time_interval == interval
+
+
+# What breaks Python's JSON reader or float conversion, written as bytes the way a hostile file would be.
+HOSTILE_FILES = {
+    "integer of 400 digits": b'{"version": 1, "control_points": [{"position": [' + b"9" * 400 + b', 0, 0]}, '
+                             b'{"position": [1, 0, 0]}]}',
+    "integer of 5000 digits": b'{"version": 1, "time_interval": ' + b"1" * 5000 + b', "control_points": []}',
+    "100,000 nested brackets": b"[" * 100_000 + b"]" * 100_000,
+    "nested objects": b'{"a": ' * 100_000 + b"1" + b"}" * 100_000,
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_FILES))
+def test_files_that_break_json_readers_give_one_sentence(tmp_path, case):
+    target = tmp_path / "path.json"
+    target.write_bytes(HOSTILE_FILES[case])
+    with pytest.raises(PathError) as err:
+        read_path(target)
+    message = str(err.value)
+    assert message.endswith(".") and "\n" not in message and len(message) < 300, message
+    assert str(target) in message
+
+
+def test_a_utf8_file_with_a_byte_order_mark_reads(tmp_path):
+    target = tmp_path / "notepad.json"
+    target.write_bytes(b"\xef\xbb\xbf" + json.dumps(_doc()).encode("utf-8"))
+    assert path_to_json(read_path(target)) == path_to_json(parse_path(_doc()))
 
 
 def test_a_failed_write_leaves_the_old_file(tmp_path, monkeypatch):

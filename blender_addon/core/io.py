@@ -21,6 +21,7 @@ import numpy as np
 
 from .errors import MannError, PathError
 from .features import NUM_STYLES, STYLE_INDEX, STYLE_NAMES
+from .timeline import TIME_INTERVAL_MAX, TIME_INTERVAL_MIN, Timeline, time_interval_range
 
 PATH_VERSION = 1
 
@@ -35,17 +36,37 @@ class PathSpec:
     time_interval: float = 1.0
     names: list[str] = field(default_factory=list)  # optional labels (the add-on's empty names)
 
-    def timeline(self):
+    def timeline(self) -> Timeline:
         """The authored timeline of this path (validates it)."""
-        from .timeline import Timeline
         return Timeline(self.positions, self.styles, self.motion_times,
                         cyclic=self.cyclic, time_interval=self.time_interval)
 
 
+def _shown(value) -> str:
+    """A decoded JSON value in a few words: containers and long text are never spelt out, so a
+    hostile file cannot make a sentence of megabytes (or recurse while printing one)."""
+    if isinstance(value, bool) or value is None:
+        return json.dumps(value)
+    if isinstance(value, int):
+        digits = len(str(abs(value)))
+        return str(value) if digits <= 20 else f"an integer of {digits} digits"
+    if isinstance(value, float):
+        return json.dumps(value)
+    if isinstance(value, str):
+        return json.dumps(value) if len(value) <= 40 else "a string"
+    return "a list" if isinstance(value, list) else "an object"
+
+
 def _number(value, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise PathError(f"{what} must be a finite number, not {json.dumps(value)}.")
-    return float(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise PathError(f"{what} must be a finite number, not {_shown(value)}.")
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond the float range
+        number = math.inf
+    if not math.isfinite(number):
+        raise PathError(f"{what} must be a finite number, not {_shown(value)}.")
+    return number
 
 
 def parse_path(data, source: str = "the path") -> PathSpec:
@@ -58,8 +79,8 @@ def parse_path(data, source: str = "the path") -> PathSpec:
     if not isinstance(cyclic, bool):
         raise PathError(f"{source}: 'cyclic' must be true or false.")
     time_interval = _number(data.get("time_interval", 1.0), f"{source}: 'time_interval'")
-    if time_interval <= 0:
-        raise PathError(f"{source}: 'time_interval' must be positive, not {time_interval:g}.")
+    if not TIME_INTERVAL_MIN <= time_interval <= TIME_INTERVAL_MAX:
+        raise PathError(f"{source}: 'time_interval' must be {time_interval_range()}, not {time_interval:g}.")
     points = data.get("control_points")
     if not isinstance(points, list):
         raise PathError(f"{source} has no 'control_points' list.")
@@ -91,14 +112,17 @@ def parse_path(data, source: str = "the path") -> PathSpec:
         motion_times[i] = _number(point.get("motion_time", 0.0), f"{where}: 'motion_time'")
         if motion_times[i] < 0:
             raise PathError(f"{where} has a negative motion_time ({motion_times[i]:g} s).")
-        names.append(str(point.get("name", f"Point {i}")))
+        name = point.get("name", f"Point {i}")
+        if not isinstance(name, str):
+            raise PathError(f"{where}: 'name' must be a string, not {_shown(name)}.")
+        names.append(name)
     return PathSpec(positions, styles, motion_times, cyclic, time_interval, names)
 
 
 def read_path(path: str | os.PathLike) -> PathSpec:
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # -sig: a byte order mark (Notepad writes one) is skipped
     except FileNotFoundError:
         raise PathError(f"Path file '{path}' does not exist.") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -107,6 +131,10 @@ def read_path(path: str | os.PathLike) -> PathSpec:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PathError(f"Path file '{path}' is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno}).") from None
+    except RecursionError:
+        raise PathError(f"Path file '{path}' nests its lists or objects too deeply to be a path file.") from None
+    except ValueError:  # Python refuses to convert integers of more than sys.get_int_max_str_digits() digits
+        raise PathError(f"Path file '{path}' holds a number too long to read.") from None
     return parse_path(data, f"path file '{path}'")
 
 

@@ -30,6 +30,10 @@ from .spline import CatmullRomSpline
 MAX_COORDINATE = 1e7        # metres from the origin
 MIN_SEGMENT_DURATION = 1e-3  # seconds
 MAX_DURATION = 3600.0       # seconds for the whole path (one lap of a cyclic one)
+# The one allowed range of a path's time_interval (seconds per segment), for path files, the
+# command line and the add-on's property alike.
+TIME_INTERVAL_MIN = 0.05
+TIME_INTERVAL_MAX = MAX_DURATION
 SAMPLES_PER_SEGMENT = 64   # arc-length table resolution; the S -> position error is well under 1 mm/m
 DISTANCE_CREEP = 1e-9      # per segment, relative to the mean segment length (see Timeline)
 SPEED_WINDOW = 1.0         # seconds: `speed` is the path length covered over the next second
@@ -269,9 +273,14 @@ def _time_interval(value) -> float:
         value = float(value)
     except (TypeError, ValueError):
         value = float("nan")
-    if not (np.isfinite(value) and value >= MIN_SEGMENT_DURATION):
-        raise PathError(f"The time interval must be a finite number of seconds, at least {MIN_SEGMENT_DURATION}.")
+    if not TIME_INTERVAL_MIN <= value <= TIME_INTERVAL_MAX:  # NaN fails too
+        raise PathError(f"The time interval must be {time_interval_range()}, not {value:g}.")
     return value
+
+
+def time_interval_range() -> str:
+    """TIME_INTERVAL_MIN..MAX as words, for the sentences that refuse a time interval."""
+    return f"between {TIME_INTERVAL_MIN:g} and {TIME_INTERVAL_MAX:g} seconds"
 
 
 def _per_point(values, n: int, what: str, default: float) -> np.ndarray:
