@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from blender_addon.core import engine as engine_module
-from blender_addon.core.engine import load_engine, onnxruntime_available
+from blender_addon.core import mann_model
+from blender_addon.core.engine import WEIGHTS, load_engine, onnxruntime_available
 from blender_addon.core.errors import ModelError
 from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,
                                          GATING_INDICES, INPUT_DIM, OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS,
@@ -17,7 +18,7 @@ from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT
 from blender_addon.core.mann_model import (INT4_BLOCK, STAND_IN_TRAINED_ON, MannWeights, dequantise_int4,
                                            quantise_int4, random_mann_weights, read_mann_weights,
                                            standard_metadata, validate_metadata, write_mann_onnx)
-from blender_addon.core.onnx_format import (Node, OnnxFormatError, ValueInfo, decode_model, encode_model,
+from blender_addon.core.onnx_format import (FLOAT, Node, OnnxFormatError, ValueInfo, decode_model, encode_model,
                                             read_model, write_model)
 from blender_addon.core.skeleton import BONE_NAMES
 
@@ -293,12 +294,75 @@ def test_metadata_mismatch_is_refused_naming_it(tmp_path, backend, case):
     assert_one_sentence(message)
 
 
-def test_numpy_engine_checks_the_expert_count_against_the_weights(tmp_path):
-    # (onnxruntime cannot see the weights, so only the numpy engine can tell.)
-    path = write_with_metadata(tmp_path / "other.onnx", experts="3")
-    with pytest.raises(ModelError, match="^Model 'other.onnx' states 3 experts in its metadata, "
-                                         "but its weights hold 2.$"):
-        load_engine(path, backend="numpy")
+# --------------------------------------------------------------------------- weights that do not fit
+
+def _small_model_parts():
+    """A small MANN file's graph, initializers and metadata (4 experts, 16 hidden), to damage."""
+    weights = random_mann_weights(seed=6, experts=4, hidden=16)
+    metadata = standard_metadata(4, 16, STAND_IN_TRAINED_ON, "none", stand_in=True)
+    nodes, initializers = mann_model._mann_graph(weights)
+    return nodes, initializers, metadata
+
+
+def _write_parts(path, nodes, initializers, metadata):
+    write_model(path, nodes, initializers, [ValueInfo("x", FLOAT, ("N", INPUT_DIM))],
+                [ValueInfo("y", FLOAT, ("N", OUTPUT_DIM))], metadata)
+    return path
+
+
+def wrong_shaped_weights(path):
+    nodes, initializers, metadata = _small_model_parts()
+    initializers["expert1_w"] = initializers["expert1_w"][:, :-1].copy()  # one output column short
+    return _write_parts(path, nodes, initializers, metadata)
+
+
+def more_experts_stated_than_stored(path):
+    nodes, initializers, metadata = _small_model_parts()
+    return _write_parts(path, nodes, initializers, {**metadata, "mann.experts": "8"})
+
+
+def identity_graph_with_mann_metadata(path):
+    """A graph that passes the first 367 inputs through, no weights, and a MANN's metadata."""
+    _, _, metadata = _small_model_parts()
+    nodes = [Node("Gather", ["x", "first_outputs"], ["y"], "pass_through", {"axis": 1})]
+    return _write_parts(path, nodes, {"first_outputs": np.arange(OUTPUT_DIM, dtype=np.int64)}, metadata)
+
+
+BAD_WEIGHT_FILES = {
+    "wrong-shaped weights": (wrong_shaped_weights, "has weights that do not fit together: 'expert1_w' has shape "
+                                                   "(16, 63), expected (16, 64)."),
+    "8 experts stated over 4": (more_experts_stated_than_stored, "states 8 experts in its metadata, "
+                                                                 "but its weights hold 4."),
+    "identity graph": (identity_graph_with_mann_metadata, "lacks the weight 'x_mean', "
+                                                          "so it is not a MANN of this add-on."),
+}
+
+
+@pytest.mark.parametrize("weights", WEIGHTS)
+@pytest.mark.parametrize("backend", backend_params())
+@pytest.mark.parametrize("case", BAD_WEIGHT_FILES)
+def test_weights_that_do_not_fit_are_refused_by_every_engine(tmp_path, case, backend, weights):
+    write, expected = BAD_WEIGHT_FILES[case]
+    path = write(tmp_path / "bad.onnx")
+    with pytest.raises(ModelError) as caught:
+        load_engine(path, backend=backend, weights=weights)
+    message = str(caught.value)
+    assert message == f"Model 'bad.onnx' {expected}"
+    assert_one_sentence(message)
+
+
+@pytest.mark.parametrize("weights", WEIGHTS)
+@needs_onnxruntime
+def test_onnxruntime_never_runs_the_file_s_own_graph(tmp_path, loud_model, weights):
+    """A file whose graph ignores its (valid) weights still runs as the MANN of those weights."""
+    path, model_weights = loud_model
+    initializers, metadata, _ = read_model(path)
+    nodes = [Node("Gather", ["x", "first_outputs"], ["y"], "pass_through", {"axis": 1})]
+    initializers["first_outputs"] = np.arange(OUTPUT_DIM, dtype=np.int64)
+    ignored = _write_parts(tmp_path / "ignores_its_weights.onnx", nodes, initializers, metadata)
+    x = inputs_near_mean(model_weights, 8, seed=9)
+    expected = load_engine(path, backend="onnxruntime", weights=weights).run(x)
+    np.testing.assert_array_equal(load_engine(ignored, backend="onnxruntime", weights=weights).run(x), expected)
 
 
 # --------------------------------------------------------------------------- the engines

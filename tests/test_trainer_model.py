@@ -19,6 +19,7 @@ from blender_addon.core.features import (CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY
                                          output_quantities)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
+from blender_addon.core.onnx_format import read_model, write_model  # noqa: E402
 from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
 from trainer import export as export_module  # noqa: E402
 from trainer.dataset import Dataset, DatasetError  # noqa: E402
@@ -316,6 +317,25 @@ def test_export_refuses_a_mismatch_and_leaves_no_file(trained, tmp_path, monkeyp
         weights.expert2_b = weights.expert2_b + np.float32(1e-3)
         return weights
     monkeypatch.setattr(export_module, "to_mann_weights", broken)
+    with pytest.raises(ExportError) as info:
+        export(out / "last.pt", tmp_path / "wolf.onnx", "synthetic", "CC0")
+    assert one_sentence(info.value) and "not written" in str(info.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_refuses_a_file_whose_own_graph_differs(trained, tmp_path, monkeypatch):
+    """The engine runs a graph built from the file's weights; other ONNX tools run the file's own."""
+    out, _ = trained
+    real = export_module.write_mann_onnx
+
+    def wrong_graph(path, weights, metadata):  # right weights, the denormalisation's Add turned into a Sub
+        real(path, weights, metadata)
+        initializers, stored, info = read_model(path)
+        for node in info.nodes:
+            if node.name == "denormalise_add":
+                node.op_type = "Sub"
+        write_model(path, info.nodes, initializers, info.inputs, info.outputs, stored)
+    monkeypatch.setattr(export_module, "write_mann_onnx", wrong_graph)
     with pytest.raises(ExportError) as info:
         export(out / "last.pt", tmp_path / "wolf.onnx", "synthetic", "CC0")
     assert one_sentence(info.value) and "not written" in str(info.value)

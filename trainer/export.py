@@ -4,7 +4,8 @@
 
 The normalisation goes into the graph (x_mean/x_std/y_mean/y_std initializers),
 so the file maps raw features to raw outputs. Before the file appears under its
-name, onnxruntime runs it on real dataset rows (or on inputs drawn from the
+name, the engine (its graph built from the file's weights) and onnxruntime on the
+file's own graph run it on real dataset rows (or on inputs drawn from the
 normalisation statistics) next to the torch model in eval mode; if any raw
 output differs by more than the tolerance, nothing is written.
 """
@@ -38,6 +39,17 @@ def check_inputs(model, dataset: str | os.PathLike | None, samples: int, seed: i
     return (mean + std * rng.standard_normal((samples, INPUT_DIM))).astype(np.float32)
 
 
+def _run_own_graph(path: str, x: np.ndarray) -> np.ndarray:
+    """The model file's own graph in onnxruntime (the engine never runs it)."""
+    import onnxruntime
+    try:
+        session = onnxruntime.InferenceSession(path, providers=["CPUExecutionProvider"])
+        return session.run(["y"], {"x": x})[0]
+    except Exception as exc:  # onnxruntime raises its own exception types
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ExportError(f"onnxruntime cannot run the exported file's own graph ({reason[:160]}).") from None
+
+
 def export(checkpoint: str | os.PathLike, out_path: str | os.PathLike, trained_on: str, license: str,
            dataset: str | os.PathLike | None = None, samples: int = 2048, tolerance: float = TOLERANCE,
            seed: int = 0) -> dict:
@@ -64,12 +76,14 @@ def export(checkpoint: str | os.PathLike, out_path: str | os.PathLike, trained_o
     x = check_inputs(model, dataset, samples, seed)
     try:
         write_mann_onnx(temp, weights, metadata)
+        # Both what the add-on runs (its graph built from the file's weights) and the file's own
+        # graph, which other ONNX tools run.
         engine = load_engine(temp, threads=1, backend="onnxruntime")
-        exported = engine.run(x)
+        outputs = [engine.run(x), _run_own_graph(temp, x)]
         del engine  # release the file before renaming it (Windows)
         with torch.no_grad():
             expected = model.forward_raw(torch.from_numpy(x)).numpy()
-        diff = float(np.abs(exported.astype(np.float64) - expected).max()) if len(x) else 0.0
+        diff = max(float(np.abs(y.astype(np.float64) - expected).max()) for y in outputs) if len(x) else 0.0
         if not math.isfinite(diff) or diff > tolerance:
             raise ExportError(f"The exported model differs from the checkpoint by up to {diff:.3g} on "
                               f"{len(x)} samples (tolerance {tolerance:g}), so '{out}' was not written.")

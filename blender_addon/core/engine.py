@@ -1,8 +1,9 @@
 """Run a MANN model file: with onnxruntime when it is importable, else in numpy.
 
-Both engines refuse a file whose metadata does not fit this add-on's layout
-(`mann_model.validate_metadata`) and compute the same function: (N, 516) raw
-inputs -> (N, 367) raw outputs, float32. onnxruntime is imported lazily, so
+Both engines read the file's weights through the same checks (`_validated_weights`: the
+metadata fits this add-on's layout, the weights fit together and the metadata), so a file
+is accepted or refused alike by every engine and weight format, and both compute the same
+function: (N, 516) raw inputs -> (N, 367) raw outputs, float32. onnxruntime is imported lazily, so
 this module imports (and the numpy engine works) without it.
 """
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 from .errors import ModelError
 from .features import INPUT_DIM, input_contacts, unit_axes
-from .mann_model import (MannWeights, check_model_file, int4_expert_weights, mann_onnx_bytes,
+from .mann_model import (MannWeights, int4_expert_weights, mann_onnx_bytes,
                          mann_weights_from_initializers, read_mann_file, validate_metadata)
 
 BACKENDS = ("auto", "onnxruntime", "numpy")
@@ -80,17 +81,17 @@ def _validated_weights(path: str | os.PathLike) -> tuple[MannWeights, dict[str, 
 
 
 class OnnxRuntimeEngine(Engine):
-    """onnxruntime on the file itself, or (weights "int4") on the same graph built in memory
-    with 4-bit expert layers (MatMulNBits, int8 arithmetic)."""
+    """onnxruntime on the MANN graph built in memory from the file's validated weights (weights
+    "int4": with 4-bit expert layers, MatMulNBits in int8 arithmetic). The file's own graph is
+    never run, so a graph that does not compute a MANN of its weights cannot slip through."""
     backend = "onnxruntime"
 
     def __init__(self, path: str | os.PathLike, threads: int = 1, weights: str = "float32"):
         import onnxruntime as ort
 
-        shown = check_model_file(path)
-        source = shown
-        if weights == "int4":
-            source = mann_onnx_bytes(*_validated_weights(shown), int4_experts=True)
+        shown = os.fspath(path)
+        model_weights, metadata = _validated_weights(shown)
+        source = mann_onnx_bytes(model_weights, metadata, int4_experts=weights == "int4")
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -99,19 +100,13 @@ class OnnxRuntimeEngine(Engine):
         try:
             self._session = ort.InferenceSession(source, sess_options=options,
                                                  providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types for bad files
-            if weights == "int4":  # the file itself was read above: this onnxruntime lacks the 4-bit kernel
+        except Exception as exc:  # onnxruntime raises its own exception types
+            if weights == "int4":  # the graph is our own and the file was read: the 4-bit kernel is missing
                 raise ModelError(f"This onnxruntime cannot run the 4-bit weights ({_short_reason(exc)}); "
                                  "choose full-precision weights instead.") from None
-            raise ModelError(f"Model file '{shown}' is not a readable ONNX model ({_short_reason(exc)}).") from None
-        metadata = self._session.get_modelmeta().custom_metadata_map
-        validate_metadata(metadata, shown)
+            raise ModelError(f"This onnxruntime cannot run the model '{os.path.basename(shown)}' "
+                             f"({_short_reason(exc)}).") from None
         super().__init__(shown, metadata, weights)
-        inputs = [i.name for i in self._session.get_inputs()]
-        outputs = [o.name for o in self._session.get_outputs()]
-        if inputs != ["x"] or "y" not in outputs:
-            raise ModelError(f"Model '{os.path.basename(shown)}' has inputs {inputs} and outputs {outputs}, "
-                             "but this add-on needs input 'x' and output 'y'.")
 
     def _forward(self, x: np.ndarray) -> np.ndarray:
         return self._session.run(["y"], {"x": x})[0]
