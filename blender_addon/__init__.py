@@ -2,7 +2,7 @@
 
 The engine lives in `core` (no bpy). Importing this package never imports
 bpy, so `blender_addon.core` works outside Blender; `register()` loads the
-Blender layer (properties, operators, panels, viewport overlay).
+Blender layer (settings, preferences, path editing, operators, panels, viewport overlay).
 """
 
 bl_info = {
@@ -10,12 +10,12 @@ bl_info = {
     "author": "MANN Authoring developers",
     "version": (0, 1, 0),
     "blender": (4, 2, 0),
-    "location": "View3D > Sidebar > MANN, Add > MANN Wolf",
+    "location": "View3D > Sidebar > MANN, Add > Armature > MANN Wolf",
     "description": "Author quadruped animation with a neural controller and bake it to keyframes",
     "category": "Animation",
 }
 
-_MODULES = ("properties", "operators", "panels", "overlay")
+_MODULES = ("properties", "preferences", "path_edit", "operators", "panels", "overlay")
 
 
 def _modules():

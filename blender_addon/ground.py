@@ -1,20 +1,46 @@
-"""Height of the ground under a point: the wolf's ground object, else the plane z = 0."""
+"""Height of the ground under points: the character's ground mesh, else the plane z = 0.
+
+One implementation for snapping control points and for the bake's post-processing: the
+evaluated mesh (modifiers applied) goes into a BVH tree once, in world space.
+"""
 from __future__ import annotations
 
+import numpy as np
 from mathutils import Vector
+from mathutils.bvhtree import BVHTree
 
 
-def ground_height(context, ground, x: float, y: float) -> float | None:
-    """The highest surface of `ground` under (x, y), or 0 without a ground object;
-    None when a ground object is set but nothing of it lies under the point."""
+def ground_height_function(depsgraph, ground):
+    """The ground object as a height function h(x, y) -> z on numpy arrays (world coordinates;
+    NaN where nothing of it lies under a point), or None without a mesh object (flat ground)."""
     if ground is None or ground.type != "MESH":
-        return 0.0
-    evaluated = ground.evaluated_get(context.evaluated_depsgraph_get())
-    inverse = evaluated.matrix_world.inverted()
-    # Start just above the ground's bounding box: a far start (z = 1e5) costs float32 precision
-    # (ray_cast's hit was 8 mm off).
-    top = max((evaluated.matrix_world @ Vector(corner)).z for corner in evaluated.bound_box) + 1.0
-    origin = inverse @ Vector((x, y, top))
-    direction = (inverse.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
-    hit, location, _normal, _index = evaluated.ray_cast(origin, direction)
-    return (evaluated.matrix_world @ location).z if hit else None
+        return None
+    evaluated = ground.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        matrix = evaluated.matrix_world
+        vertices = [matrix @ v.co for v in mesh.vertices]
+        tree = BVHTree.FromPolygons(vertices, [tuple(p.vertices) for p in mesh.polygons])
+        # Rays start just above the mesh: a far start costs float precision (a hit 8 mm off from 1e5).
+        top = max((v.z for v in vertices), default=0.0) + 1.0
+    finally:
+        evaluated.to_mesh_clear()
+    down = Vector((0.0, 0.0, -1.0))
+
+    def height(x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+        out = np.full(x.shape, np.nan)
+        flat = out.reshape(-1)
+        for i, (px, py) in enumerate(zip(x.reshape(-1).tolist(), y.reshape(-1).tolist())):
+            hit = tree.ray_cast(Vector((px, py, top)), down)[0]
+            if hit is not None:
+                flat[i] = hit.z
+        return out
+    return height
+
+
+def snapped_heights(depsgraph, ground, xy: np.ndarray) -> np.ndarray:
+    """The ground's height under each (x, y) row: 0 without a ground mesh, NaN off the mesh."""
+    height = ground_height_function(depsgraph, ground)
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return np.zeros(len(xy)) if height is None else height(xy[:, 0], xy[:, 1])

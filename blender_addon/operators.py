@@ -1,15 +1,26 @@
-"""Operators: add a wolf and its control points, bake, clear, and edit the point list.
+"""Operators: add a wolf and its control points, bake, clear, edit the point list, path files.
 
-Every failure is one sentence in an operator report and leaves the scene as it was.
+Each operator checks in `poll` what the context must offer (the button is greyed out with the
+reason as its tooltip) and again in `execute`, where every failure is one sentence in an ERROR
+report and leaves the scene as it was. The work itself lives in the modules below the
+operators; `context` is read here and handed down.
 """
 from __future__ import annotations
 
 import bpy
 import numpy as np
 from bpy.props import EnumProperty, FloatVectorProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from . import bake, rig
+from . import action_writer, path_edit, rig
+from .bake import BakeJob, check_character
 from .core.errors import MannError
+from .core.io import read_path, write_path
+from .ground import snapped_heights
+from .preferences import resolve_file_path
+from .scene import SceneError, active_character, baking_problem, control_points, editing_problem, path_spec
+
+NO_CHARACTER = "Select a wolf armature or one of its control points first (add one with Add > Armature > MANN Wolf)."
 
 
 def sentence(exc: MannError) -> str:
@@ -17,26 +28,6 @@ def sentence(exc: MannError) -> str:
     start with a file's description: "path file '...' has ...")."""
     text = str(exc).strip()
     return text[:1].upper() + text[1:]
-
-
-def active_wolf(context):
-    """The active wolf: the active armature, or the wolf whose path holds the active empty."""
-    obj = context.active_object
-    if obj is not None and obj.type == "ARMATURE":
-        return obj
-    if obj is not None and obj.type == "EMPTY":
-        for candidate in context.scene.objects:
-            if candidate.type == "ARMATURE" and candidate.mann.path and obj.name in candidate.mann.path.objects:
-                return candidate
-    return None
-
-
-def require_wolf(context):
-    """The active wolf with its path collection, else a BakeError for the report."""
-    wolf = active_wolf(context)
-    if wolf is None or wolf.mann.path is None:
-        raise bake.BakeError("Select a wolf first (add one with Add > MANN Wolf).")
-    return wolf
 
 
 def reports_errors(execute):
@@ -51,11 +42,72 @@ def reports_errors(execute):
     return wrapped
 
 
+def no_character(context) -> str:
+    """Why there is no active character, as a sentence."""
+    obj = context.active_object
+    if obj is not None and obj.type == "ARMATURE":
+        return (f"Armature '{obj.name}' is not a MANN wolf (it is missing the MANN bones and path); "
+                "add one with Add > Armature > MANN Wolf.")
+    return NO_CHARACTER
+
+
+def require_character(context):
+    """The active character, else a SceneError for the report."""
+    wolf = active_character(context)
+    if wolf is None:
+        raise SceneError(no_character(context))
+    return wolf
+
+
+def editable_character(context):
+    """The active character, its points its own (a copy gets its own here), and editable."""
+    wolf = require_character(context)
+    path_edit.check_editable(wolf)
+    path_edit.claim_points(context.scene, wolf)
+    return wolf
+
+
+class _CharacterPoll:
+    """Poll for operators that need the active character."""
+
+    @classmethod
+    def poll(cls, context):
+        if active_character(context) is None:
+            cls.poll_message_set(no_character(context))
+            return False
+        return True
+
+
+class _EditablePoll:
+    """Poll for operators that change the active character."""
+    problem = staticmethod(editing_problem)
+
+    @classmethod
+    def poll(cls, context):
+        wolf = active_character(context)
+        problem = no_character(context) if wolf is None else cls.problem(wolf)
+        if problem:
+            cls.poll_message_set(problem)
+            return False
+        return True
+
+
+class _BakingPoll(_EditablePoll):
+    problem = staticmethod(baking_problem)
+
+
 class MANN_OT_add_wolf(bpy.types.Operator):
-    """Add a wolf armature (the 27-bone MANN dog) at the 3D cursor"""
+    """Add a wolf armature (the 27-bone MANN dog) with its body and an empty path at the 3D cursor"""
     bl_idname = "mann.add_wolf"
     bl_label = "MANN Wolf"
     bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene.library is not None:
+            cls.poll_message_set("The scene is linked from a library; add the wolf to a local scene.")
+            return False
+        return True
 
     def execute(self, context):
         if context.mode != "OBJECT":
@@ -64,7 +116,7 @@ class MANN_OT_add_wolf(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MANN_OT_add_control_point(bpy.types.Operator):
+class MANN_OT_add_control_point(_EditablePoll, bpy.types.Operator):
     """Add a control point to the end of the active wolf's path"""
     bl_idname = "mann.add_control_point"
     bl_label = "Add Control Point"
@@ -78,24 +130,15 @@ class MANN_OT_add_control_point(bpy.types.Operator):
 
     @reports_errors
     def execute(self, context):
-        wolf = require_wolf(context)
+        wolf = editable_character(context)
         location = self.location if self.properties.is_property_set("location") else context.scene.cursor.location
         if not np.all(np.isfinite(tuple(location))):
-            self.report({"ERROR"}, "The control point's location must be finite numbers.")
-            return {"CANCELLED"}
-        points = bake.control_points(wolf)
-        empty = bpy.data.objects.new(f"{wolf.name} Point", None)
-        empty.empty_display_type = "SPHERE"
-        empty.empty_display_size = 0.12
-        empty.location = location
-        if points:  # new points continue the style of the last one
-            empty.mann_point.styles = points[-1].mann_point.styles
-        wolf.mann.path.objects.link(empty)
-        wolf.mann.active_point = len(points)
+            raise SceneError("The control point's location must be finite numbers.")
+        path_edit.add_point(context.scene, wolf, tuple(location))
         return {"FINISHED"}
 
 
-class MANN_OT_bake(bpy.types.Operator):
+class MANN_OT_bake(_BakingPoll, bpy.types.Operator):
     """Bake the active wolf's path to keyframes with the neural controller"""
     bl_idname = "mann.bake"
     bl_label = "Bake Wolf"
@@ -106,7 +149,10 @@ class MANN_OT_bake(bpy.types.Operator):
 
     def _start(self, context) -> bool:
         try:
-            self._job = bake.BakeJob(context, active_wolf(context))
+            wolf = require_character(context)
+            check_character(wolf)
+            path_edit.claim_points(context.scene, wolf)
+            self._job = BakeJob(context, wolf)
         except MannError as exc:
             self.report({"ERROR"}, sentence(exc))
             return False
@@ -115,10 +161,10 @@ class MANN_OT_bake(bpy.types.Operator):
                 self.report({"WARNING"}, notice)
         return True
 
-    def _finish(self) -> set:
+    def _finish(self, context) -> set:
         job, self._job = self._job, None
         try:
-            self.report({"INFO"}, job.finish())
+            self.report({"INFO"}, job.finish(context.view_layer))
         except MannError as exc:
             self.report({"ERROR"}, sentence(exc))
             return {"CANCELLED"}
@@ -132,7 +178,7 @@ class MANN_OT_bake(bpy.types.Operator):
         except MannError as exc:
             self.report({"ERROR"}, sentence(exc))
             return {"CANCELLED"}
-        return self._finish()
+        return self._finish(context)
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
@@ -153,19 +199,26 @@ class MANN_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
+        problem = self._job.interruption()
+        if problem:
+            return self._stop(context, problem)
         try:
             done = self._job.step()
         except MannError as exc:
-            self._end(context)
-            self.report({"ERROR"}, sentence(exc))
-            return {"CANCELLED"}
+            return self._stop(context, sentence(exc))
         if done:
             self._end(context)
-            return self._finish()
+            return self._finish(context)
         fraction = self._job.fraction
         context.window_manager.progress_update(int(100 * fraction))
         context.workspace.status_text_set(f"Baking '{self._job.wolf_name}': {100 * fraction:.0f}%  (Esc to cancel)")
         return {"RUNNING_MODAL"}
+
+    def _stop(self, context, message: str) -> set:
+        self._end(context)
+        self._job = None
+        self.report({"ERROR"}, message)
+        return {"CANCELLED"}
 
     def _end(self, context):
         wm = context.window_manager
@@ -174,22 +227,25 @@ class MANN_OT_bake(bpy.types.Operator):
         context.workspace.status_text_set(None)
 
 
-class MANN_OT_clear_bake(bpy.types.Operator):
-    """Remove the active wolf's baked action"""
+class MANN_OT_clear_bake(_BakingPoll, bpy.types.Operator):
+    """Remove the active wolf's bake and make the action it played before active again"""
     bl_idname = "mann.clear_bake"
     bl_label = "Clear Bake"
     bl_options = {"REGISTER", "UNDO"}
 
     @reports_errors
     def execute(self, context):
-        wolf = require_wolf(context)
-        if not bake.clear_action(wolf):
+        wolf = require_character(context)
+        problem = baking_problem(wolf)
+        if problem:
+            raise SceneError(problem)
+        if not action_writer.clear_bake(context.view_layer, wolf):
             self.report({"INFO"}, f"'{wolf.name}' has no baked action.")
             return {"CANCELLED"}
         return {"FINISHED"}
 
 
-class MANN_OT_point_action(bpy.types.Operator):
+class MANN_OT_point_action(_EditablePoll, bpy.types.Operator):
     """Move, remove or select a control point of the active wolf's path"""
     bl_idname = "mann.point_action"
     bl_label = "Control Point"
@@ -201,41 +257,32 @@ class MANN_OT_point_action(bpy.types.Operator):
                                 ("SELECT", "Select", "Select the point in the viewport")])
     index: IntProperty(default=-1, description="Which point (default: the list's active one)")
 
+    @reports_errors
     def execute(self, context):
-        wolf = active_wolf(context)
-        points = bake.control_points(wolf) if wolf else []
-        index = self.index if self.index >= 0 else (wolf.mann.active_point if wolf else -1)
-        if not 0 <= index < len(points):
-            self.report({"ERROR"}, "There is no such control point.")
-            return {"CANCELLED"}
-        path = wolf.mann.path
+        wolf = editable_character(context)
+        path_edit.prune(wolf)
+        count = len(wolf.mann.points)
+        index = self.index if self.index >= 0 else wolf.mann.active_point
+        if not 0 <= index < count:
+            raise SceneError(f"'{wolf.name}' has no control point {index + 1}; it has {count}.")
         if self.action == "REMOVE":
-            bpy.data.objects.remove(points[index])
-            wolf.mann.active_point = max(0, min(index, len(points) - 2))
+            path_edit.remove_point(wolf, index)
         elif self.action == "SELECT":
             for obj in context.view_layer.objects:
                 obj.select_set(False)
-            points[index].select_set(True)
+            empty = wolf.mann.points[index].object
+            if empty.name in context.view_layer.objects:
+                empty.select_set(True)
             wolf.mann.active_point = index
         else:
             target = index - 1 if self.action == "UP" else index + 1
-            if not 0 <= target < len(points):
+            if not 0 <= target < count:
                 return {"CANCELLED"}
-            points[index], points[target] = points[target], points[index]
-            reorder(path, points)
-            wolf.mann.active_point = target
+            path_edit.move_point(wolf, index, target)
         return {"FINISHED"}
 
 
-def reorder(collection, objects) -> None:
-    """Make `objects` the collection's order (its order is link order)."""
-    for obj in objects:
-        collection.objects.unlink(obj)
-    for obj in objects:
-        collection.objects.link(obj)
-
-
-class MANN_OT_snap_to_ground(bpy.types.Operator):
+class MANN_OT_snap_to_ground(_EditablePoll, bpy.types.Operator):
     """Move the selected control points (or all of the wolf's) onto the ground"""
     bl_idname = "mann.snap_to_ground"
     bl_label = "Snap Points to Ground"
@@ -243,84 +290,52 @@ class MANN_OT_snap_to_ground(bpy.types.Operator):
 
     @reports_errors
     def execute(self, context):
-        wolf = require_wolf(context)
-        points = bake.control_points(wolf)
+        wolf = editable_character(context)
+        points = control_points(wolf)
         chosen = [p for p in points if p.select_get()] or points
-        ground = wolf.mann.ground
-        from .ground import ground_height
-        for point in chosen:
-            x, y, z = point.matrix_world.translation
-            height = ground_height(context, ground, x, y)
-            point.matrix_world.translation.z = 0.0 if height is None else height
+        xy = np.array([tuple(p.matrix_world.translation)[:2] for p in chosen]).reshape(-1, 2)
+        heights = snapped_heights(context.evaluated_depsgraph_get(), wolf.mann.ground, xy)
+        for point, height in zip(chosen, heights):
+            if np.isfinite(height):
+                point.matrix_world.translation.z = height
+        off = int(np.sum(~np.isfinite(heights)))
+        if off:
+            self.report({"WARNING"}, f"{off} of {len(chosen)} control points are not above the ground mesh "
+                                     "and were left where they are.")
         return {"FINISHED"}
 
 
-class MANN_OT_export_path(bpy.types.Operator):
+class MANN_OT_export_path(_CharacterPoll, bpy.types.Operator, ExportHelper):
     """Write the active wolf's control points to a path.json file"""
     bl_idname = "mann.export_path"
     bl_label = "Export Path"
-    filepath: StringProperty(subtype="FILE_PATH")
+    filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {"RUNNING_MODAL"}
 
     @reports_errors
     def execute(self, context):
-        from .core.io import write_path
-        write_path(bpy.path.abspath(self.filepath), bake.path_spec(require_wolf(context)))
+        wolf = require_character(context)
+        write_path(resolve_file_path(self.filepath, "path file"), path_spec(wolf))
         return {"FINISHED"}
 
 
-class MANN_OT_import_path(bpy.types.Operator):
+class MANN_OT_import_path(_EditablePoll, bpy.types.Operator, ImportHelper):
     """Replace the active wolf's control points with those of a path.json file"""
     bl_idname = "mann.import_path"
     bl_label = "Import Path"
     bl_options = {"REGISTER", "UNDO"}
-    filepath: StringProperty(subtype="FILE_PATH")
+    filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {"RUNNING_MODAL"}
 
     @reports_errors
     def execute(self, context):
-        from .core.io import read_path
-        wolf = require_wolf(context)
-        spec = read_path(bpy.path.abspath(self.filepath))
-        for old in bake.control_points(wolf):
-            bpy.data.objects.remove(old)
-        for i, position in enumerate(spec.positions):
-            empty = bpy.data.objects.new(spec.names[i] if i < len(spec.names) else f"{wolf.name} Point", None)
-            empty.empty_display_type = "SPHERE"
-            empty.empty_display_size = 0.12
-            empty.location = position
-            empty.mann_point.styles = spec.styles[i]
-            empty.mann_point.motion_time = spec.motion_times[i]
-            wolf.mann.path.objects.link(empty)
-        wolf.mann.cyclic = spec.cyclic
-        wolf.mann.time_interval = spec.time_interval
-        wolf.mann.active_point = 0
+        wolf = editable_character(context)
+        spec = read_path(resolve_file_path(self.filepath, "path file"))
+        path_edit.replace_points(context.scene, wolf, spec)
         return {"FINISHED"}
 
 
 CLASSES = (MANN_OT_add_wolf, MANN_OT_add_control_point, MANN_OT_bake, MANN_OT_clear_bake, MANN_OT_point_action,
            MANN_OT_snap_to_ground, MANN_OT_export_path, MANN_OT_import_path)
 
-
-def _add_menu(self, context):
-    self.layout.operator(MANN_OT_add_wolf.bl_idname, icon="OUTLINER_OB_ARMATURE")
-
-
-def register():
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-    bpy.types.VIEW3D_MT_add.append(_add_menu)
-
-
-def unregister():
-    bpy.types.VIEW3D_MT_add.remove(_add_menu)
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -1,8 +1,8 @@
-"""Viewport overlay: each wolf's path coloured by its style mix, point numbers, holds,
-and where the wolf should be at the current frame.
+"""Viewport overlay: each character's path coloured by its style mix, point numbers, holds,
+and where the character should be at the current frame.
 
-Nothing is drawn in background mode (the gpu module cannot draw there). The path
-is rebuilt from the timeline when the depsgraph reports a change, at most every
+Nothing is drawn in background mode (the gpu module cannot draw there). The path is rebuilt
+from the timeline when the depsgraph or a path setting reports a change, at most every
 `REBUILD_SECONDS`, so dragging points stays smooth.
 """
 from __future__ import annotations
@@ -13,29 +13,33 @@ import bpy
 import numpy as np
 
 from .core.errors import MannError
+from .properties import PATH_LISTENERS
+from .scene import characters, path_spec, scene_fps
 
 REBUILD_SECONDS = 0.05
-_cache: dict[str, dict] = {}   # wolf name -> drawable arrays
+# REFERENCE_IMPL.md §3.11: the thesis's authoring colours, one per style.
+STYLE_COLOURS = ("#C3C603", "#4DA800", "#F2840B", "#F4FE37", "#0005FF", "#AD01BC", "#FF0600", "#800080", "#00FFF9")
+_cache: dict[str, dict] = {}   # character name -> drawable arrays
 _state = {"dirty": True, "last": 0.0, "handles": []}
 
 
-def invalidate(*_args) -> None:
+def style_rgb(index: int) -> tuple[float, float, float]:
+    h = STYLE_COLOURS[index].lstrip("#")
+    return tuple(int(h[i:i + 2], 16) / 255 for i in (0, 2, 4))
+
+
+def invalidate(context) -> None:
     _state["dirty"] = True
-    for area in getattr(bpy.context.screen, "areas", ()):
+    screen = getattr(context, "screen", None)
+    for area in getattr(screen, "areas", ()):
         if area.type == "VIEW_3D":
             area.tag_redraw()
 
 
-def _wolves(scene):
-    return [o for o in scene.objects if o.type == "ARMATURE" and o.mann.path is not None]
-
-
 def path_drawing(wolf) -> dict | None:
-    """The wolf's path sampled for drawing: points (K, 3), colours (K, 4), labels, holds."""
-    from . import bake
-    from .properties import style_rgb
+    """The character's path sampled for drawing: points (K, 3), colours (K, 4), labels, holds."""
     try:
-        spec = bake.path_spec(wolf)
+        spec = path_spec(wolf)
         timeline = spec.timeline()
     except MannError:
         return None
@@ -49,7 +53,7 @@ def path_drawing(wolf) -> dict | None:
 
 def _rebuild(scene) -> None:
     _cache.clear()
-    for wolf in _wolves(scene):
+    for wolf in characters(scene):
         drawing = path_drawing(wolf)
         if drawing is not None:
             _cache[wolf.name] = drawing
@@ -65,7 +69,7 @@ def _on_depsgraph(scene, depsgraph=None) -> None:
 def _draw_paths() -> None:
     import gpu
     from gpu_extras.batch import batch_for_shader
-    context = bpy.context
+    context = bpy.context  # a draw callback is an entry point: it gets no context argument
     scene = context.scene
     if _state["dirty"] and time.monotonic() - _state["last"] > REBUILD_SECONDS:
         _rebuild(scene)
@@ -74,7 +78,7 @@ def _draw_paths() -> None:
     shader.uniform_float("viewportSize", (region.width, region.height))
     shader.uniform_float("lineWidth", 3.0)
     gpu.state.blend_set("ALPHA")
-    fps = scene.render.fps / scene.render.fps_base
+    fps = scene_fps(scene)
     for name, drawing in _cache.items():
         batch = batch_for_shader(shader, "LINE_STRIP", {"pos": drawing["points"].astype(np.float32).tolist(),
                                                         "color": drawing["colours"].astype(np.float32).tolist()})
@@ -95,7 +99,7 @@ def _draw_paths() -> None:
 def _draw_labels() -> None:
     import blf
     from bpy_extras.view3d_utils import location_3d_to_region_2d
-    context = bpy.context
+    context = bpy.context  # a draw callback is an entry point: it gets no context argument
     region, view = context.region, context.region_data
     font = 0
     blf.size(font, 14)
@@ -116,6 +120,7 @@ def _draw_labels() -> None:
 
 def register():
     bpy.app.handlers.depsgraph_update_post.append(_on_depsgraph)
+    PATH_LISTENERS.append(invalidate)
     if bpy.app.background:
         return
     space = bpy.types.SpaceView3D
@@ -126,6 +131,8 @@ def register():
 def unregister():
     if _on_depsgraph in bpy.app.handlers.depsgraph_update_post:
         bpy.app.handlers.depsgraph_update_post.remove(_on_depsgraph)
+    if invalidate in PATH_LISTENERS:
+        PATH_LISTENERS.remove(invalidate)
     for handle in _state["handles"]:
         bpy.types.SpaceView3D.draw_handler_remove(handle, "WINDOW")
     _state["handles"] = []

@@ -1,27 +1,31 @@
-"""The sidebar: View3D > Sidebar > MANN."""
+"""The user interface: View3D > Sidebar > MANN, and Add > Armature > MANN Wolf."""
 from __future__ import annotations
 
 import bpy
 
-from . import bake
 from .core.features import STYLE_NAMES
-from .operators import active_wolf
+from .scene import active_character, control_points
+
+
+def main_style(point) -> str:
+    """The point's strongest style (all zero means move), with its hold."""
+    styles = point.mann_point.styles
+    main = max(range(len(STYLE_NAMES)), key=lambda i: styles[i]) if any(styles) else STYLE_NAMES.index("move")
+    hold = f", {point.mann_point.motion_time:g} s" if point.mann_point.motion_time > 0 else ""
+    return STYLE_NAMES[main] + hold
 
 
 class MANN_UL_points(bpy.types.UIList):
-    """The wolf's control points in path order."""
+    """A character's control points in path order (`data` is the character's `mann` settings)."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
-        points = bake.control_points(data)
-        if index >= len(points):
-            return
-        point = points[index]
+        point = item.object
         row = layout.row(align=True)
+        if point is None or not point.users_collection:
+            row.label(text=f"{index + 1}. (deleted)", icon="ERROR")
+            return
         row.label(text=f"{index + 1}. {point.name}", icon="EMPTY_DATA")
-        styles = point.mann_point.styles
-        main = max(range(len(STYLE_NAMES)), key=lambda i: styles[i]) if any(styles) else STYLE_NAMES.index("move")
-        hold = f", {point.mann_point.motion_time:g} s" if point.mann_point.motion_time > 0 else ""
-        row.label(text=STYLE_NAMES[main] + hold)
+        row.label(text=main_style(point))
 
 
 class _Panel:
@@ -35,7 +39,7 @@ class MANN_PT_wolf(_Panel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        wolf = active_wolf(context)
+        wolf = active_character(context)
         if wolf is None:
             layout.operator("mann.add_wolf", icon="OUTLINER_OB_ARMATURE", text="Add Wolf")
             layout.label(text="Select a wolf to edit its path.")
@@ -46,6 +50,7 @@ class MANN_PT_wolf(_Panel, bpy.types.Panel):
         col.prop(settings, "cyclic")
         col.prop(settings, "time_interval")
         col.prop(settings, "frame_start")
+        col.prop(settings, "fit_scene_range")
         col = layout.column(align=True)
         col.prop(settings, "control")
         col.prop(settings, "correction")
@@ -57,6 +62,8 @@ class MANN_PT_wolf(_Panel, bpy.types.Panel):
         row.operator("mann.clear_bake", icon="TRASH", text="")
         if settings.baked_action:
             layout.label(text=f"Baked: {settings.baked_action.name}", icon="ACTION")
+        if settings.user_action:
+            layout.label(text=f"Kept: {settings.user_action.name} (Clear Bake restores it)", icon="ACTION")
 
 
 class MANN_PT_points(_Panel, bpy.types.Panel):
@@ -65,16 +72,14 @@ class MANN_PT_points(_Panel, bpy.types.Panel):
 
     @classmethod
     def poll(cls, context):
-        wolf = active_wolf(context)
-        return wolf is not None and wolf.mann.path is not None
+        return active_character(context) is not None
 
     def draw(self, context):
         layout = self.layout
-        wolf = active_wolf(context)
+        wolf = active_character(context)
         settings = wolf.mann
         row = layout.row()
-        # The list shows the path collection's objects; the active index lives on the wolf.
-        row.template_list("MANN_UL_points", "", settings.path, "objects", settings, "active_point", rows=5)
+        row.template_list("MANN_UL_points", "", settings, "points", settings, "active_point", rows=5)
         col = row.column(align=True)
         col.operator("mann.add_control_point", icon="ADD", text="")
         col.operator("mann.point_action", icon="REMOVE", text="").action = "REMOVE"
@@ -89,15 +94,21 @@ class MANN_PT_points(_Panel, bpy.types.Panel):
         row.operator("mann.import_path", icon="IMPORT")
         row.operator("mann.export_path", icon="EXPORT")
 
-        points = bake.control_points(wolf)
-        if 0 <= settings.active_point < len(points):
-            point = points[settings.active_point]
-            box = layout.box()
-            box.label(text=point.name, icon="EMPTY_DATA")
-            box.prop(point.mann_point, "motion_time")
-            col = box.column(align=True)
-            for i, name in enumerate(STYLE_NAMES):
-                col.prop(point.mann_point, "styles", index=i, text=name.capitalize(), slider=True)
+        if not 0 <= settings.active_point < len(settings.points):
+            return
+        point = settings.points[settings.active_point].object
+        if point is None or point not in control_points(wolf):
+            return
+        box = layout.box()
+        box.label(text=point.name, icon="EMPTY_DATA")
+        box.prop(point.mann_point, "motion_time")
+        col = box.column(align=True)
+        for i, name in enumerate(STYLE_NAMES):
+            col.prop(point.mann_point, "styles", index=i, text=name.capitalize(), slider=True)
+
+
+def draw_add_menu(self, context):
+    self.layout.operator("mann.add_wolf", icon="OUTLINER_OB_ARMATURE")
 
 
 CLASSES = (MANN_UL_points, MANN_PT_wolf, MANN_PT_points)
@@ -106,8 +117,10 @@ CLASSES = (MANN_UL_points, MANN_PT_wolf, MANN_PT_points)
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    bpy.types.VIEW3D_MT_armature_add.append(draw_add_menu)
 
 
 def unregister():
+    bpy.types.VIEW3D_MT_armature_add.remove(draw_add_menu)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

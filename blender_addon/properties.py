@@ -1,25 +1,34 @@
-"""Settings stored in the .blend: per control point, per wolf, and the add-on preferences."""
+"""Settings stored in the .blend: per control point and per character (the wolf armature).
+
+A character's path is stored explicitly as an ordered list of pointers to its point empties
+(`mann.points`), so renaming or relinking objects, or other objects in the path collection,
+never change it. Modules that draw from these settings (the overlay) subscribe to
+`PATH_LISTENERS` instead of being imported here, so imports run one way.
+"""
 from __future__ import annotations
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
-                       IntProperty, PointerProperty, StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, FloatVectorProperty, IntProperty,
+                       IntVectorProperty, PointerProperty, StringProperty)
 
 from .core.features import NUM_STYLES, STYLE_NAMES
-from .core.model_files import DEFAULT_WEIGHTS
+from .core.timeline import TIME_INTERVAL_MAX, TIME_INTERVAL_MIN
 
-# REFERENCE_IMPL.md §3.11: the thesis's authoring colours, one per style.
-STYLE_COLOURS = ("#C3C603", "#4DA800", "#F2840B", "#F4FE37", "#0005FF", "#AD01BC", "#FF0600", "#800080", "#00FFF9")
+# Blender's last frame (MAXFRAME): frame_start and every baked key stay at or below it.
+MAX_FRAME = 1048574
+
+# Every setting can be changed on a library override and keeps its value across saving
+# (Blender stores only overridable properties of an override; the point list also takes new
+# entries there).
+OVERRIDABLE = {"LIBRARY_OVERRIDABLE"}
+
+# Called with the context when a setting the path's drawing depends on changes.
+PATH_LISTENERS: list = []
 
 
-def style_rgb(index: int) -> tuple[float, float, float]:
-    h = STYLE_COLOURS[index].lstrip("#")
-    return tuple(int(h[i:i + 2], 16) / 255 for i in (0, 2, 4))
-
-
-def _tag_redraw(self, context):
-    from . import overlay
-    overlay.invalidate()
+def _path_changed(self, context):
+    for listener in PATH_LISTENERS:
+        listener(context)
 
 
 def _default_styles():
@@ -28,101 +37,91 @@ def _default_styles():
     return styles
 
 
+def _is_empty(self, obj) -> bool:
+    return obj.type == "EMPTY"
+
+
 class MANN_PG_point(bpy.types.PropertyGroup):
     """What a control point asks for: a style mix and how long to stay."""
-    styles: FloatVectorProperty(
+    styles: FloatVectorProperty(override=OVERRIDABLE, 
         name="Styles", size=NUM_STYLES, min=0.0, max=1.0, subtype="NONE", default=_default_styles(),
         description="Style weights at this point (" + ", ".join(STYLE_NAMES) + "); all zero means move",
-        update=_tag_redraw)
-    motion_time: FloatProperty(
+        update=_path_changed)
+    motion_time: FloatProperty(override=OVERRIDABLE, 
         name="Motion Time", min=0.0, soft_max=20.0, default=0.0, unit="TIME_ABSOLUTE", step=10,
         description="Seconds the wolf stays at this point performing its style (0 = pass through)",
-        update=_tag_redraw)
+        update=_path_changed)
+
+
+class MANN_PG_point_ref(bpy.types.PropertyGroup):
+    """One entry of a character's path: a pointer to a control-point empty."""
+    object: PointerProperty(override=OVERRIDABLE, name="Control Point", type=bpy.types.Object, poll=_is_empty,
+                            description="The control-point empty at this place of the path")
 
 
 class MANN_PG_wolf(bpy.types.PropertyGroup):
-    """A wolf's path and bake settings."""
-    path: PointerProperty(name="Path", type=bpy.types.Collection,
-                          description="The collection holding this wolf's control points, in path order")
-    cyclic: BoolProperty(name="Cyclic", default=False, description="Close the path into a loop",
-                         update=_tag_redraw)
-    time_interval: FloatProperty(name="Time Interval", default=1.0, min=0.05, soft_max=5.0, unit="TIME_ABSOLUTE",
+    """A character's path, bake settings and what its bake replaced."""
+    is_character: BoolProperty(override=OVERRIDABLE, name="Character", default=False,
+                               description="This armature is a MANN character (set by Add Wolf)")
+    path: PointerProperty(override=OVERRIDABLE, name="Path", type=bpy.types.Collection,
+                          description="The collection new control points of this character go into")
+    points: CollectionProperty(type=MANN_PG_point_ref, override={"LIBRARY_OVERRIDABLE", "USE_INSERTION"},
+                               name="Control Points",
+                               description="The character's control points, in path order")
+    active_point: IntProperty(override=OVERRIDABLE, name="Active Point", default=0, min=0)
+    owner: StringProperty(override=OVERRIDABLE, name="Owner", default="", options={"HIDDEN"},
+                          description="The object these points belong to: a copy of the character "
+                                      "(Shift-D, Alt-D) sees another name here and gets its own points")
+    cyclic: BoolProperty(override=OVERRIDABLE, name="Cyclic", default=False, description="Close the path into a loop",
+                         update=_path_changed)
+    time_interval: FloatProperty(override=OVERRIDABLE, name="Time Interval", default=1.0,
+                                 min=TIME_INTERVAL_MIN, max=TIME_INTERVAL_MAX,
+                                 soft_max=5.0, unit="TIME_ABSOLUTE",
                                  description="Seconds per path segment: spacing the points sets the speed",
-                                 update=_tag_redraw)
-    control: FloatProperty(name="Control", default=0.6, min=0.0, max=1.0, subtype="FACTOR",
+                                 update=_path_changed)
+    control: FloatProperty(override=OVERRIDABLE, name="Control", default=0.6, min=0.0, max=1.0, subtype="FACTOR",
                            description="How strongly the path steers the wolf (tau)")
-    correction: FloatProperty(name="Correction", default=0.6, min=0.0, max=1.0, subtype="FACTOR",
+    correction: FloatProperty(override=OVERRIDABLE, name="Correction", default=0.6, min=0.0, max=1.0, subtype="FACTOR",
                               description="How strongly the network's own prediction shapes its future path (rho)")
-    frame_start: IntProperty(name="Frame Start", default=1, min=0,  # the scene's frame range starts at 0 or later
-                             description="Scene frame where the bake begins")
-    post_process: BoolProperty(name="Post-processing", default=True,
+    frame_start: IntProperty(override=OVERRIDABLE, name="Frame Start", default=1, min=0, max=MAX_FRAME,
+                             description="Scene frame where the bake begins; the path and the character's "
+                                         "placement are read at this frame", update=_path_changed)
+    fit_scene_range: BoolProperty(override=OVERRIDABLE, name="Fit Scene Range", default=True,
+                                  description="After a bake, set the scene's frame range to cover every "
+                                              "character's bake in the scene (it only grows to do so)")
+    post_process: BoolProperty(override=OVERRIDABLE, name="Post-processing", default=True,
                                description="Lock paws in contact and follow the ground (when available)")
-    ground: PointerProperty(name="Ground", type=bpy.types.Object,
+    ground: PointerProperty(override=OVERRIDABLE, name="Ground", type=bpy.types.Object,
                             description="Ground mesh the wolf walks on (post-processing follows its height) and "
                                         "control points snap onto; default: the plane z = 0")
-    active_point: IntProperty(name="Active Point", default=0, min=0)
-    baked_action: PointerProperty(name="Baked Action", type=bpy.types.Action,
+    baked_action: PointerProperty(override=OVERRIDABLE, name="Baked Action", type=bpy.types.Action,
                                   description="The action the last bake wrote (replaced by the next bake)")
+    baked_frames: IntVectorProperty(override=OVERRIDABLE, name="Baked Frames", size=2, default=(0, -1),
+                                    options={"HIDDEN"},
+                                    description="The first and last frame of the last bake")
+    user_action: PointerProperty(override=OVERRIDABLE, name="Previous Action", type=bpy.types.Action,
+                                 description="The action the character played before it was baked; "
+                                             "Clear Bake makes it active again")
+    user_action_slot: StringProperty(override=OVERRIDABLE, name="Previous Slot", default="", options={"HIDDEN"},
+                                     description="The identifier of that action's slot")
+    pre_bake_pose: StringProperty(override=OVERRIDABLE, name="Pose Before the Bake", default="", options={"HIDDEN"},
+                                  description="The rotation modes and values of the channels the bake keys, "
+                                              "as they were before it (JSON); Clear Bake restores them")
 
 
-def _engine_items(self, context):
-    # Blender keeps only pointers to these strings: the list must outlive the call (bpy.props docs).
-    if not _ENGINE_ITEMS:
-        from .core.engine import onnxruntime_available
-        ort = "onnxruntime" if onnxruntime_available() else "onnxruntime (not installed)"
-        _ENGINE_ITEMS.extend([("AUTO", "Automatic", "onnxruntime when it can be imported, else numpy"),
-                              ("ONNXRUNTIME", ort, "Fast inference with the bundled onnxruntime"),
-                              ("NUMPY", "numpy (fallback)",
-                               "Slower pure-numpy inference; the same motion with full-precision weights")])
-    return _ENGINE_ITEMS
+CLASSES = (MANN_PG_point, MANN_PG_point_ref, MANN_PG_wolf)
 
 
-_ENGINE_ITEMS: list = []
-
-
-class MANN_AP_preferences(bpy.types.AddonPreferences):
-    bl_idname = __package__
-
-    model_path: StringProperty(name="Model File", subtype="FILE_PATH", default="",
-                               description="A trained MANN .onnx to use instead of the bundled model")
-    threads: IntProperty(name="Inference Threads", default=2, min=1, max=64,
-                         description="CPU threads for onnxruntime")
-    engine: EnumProperty(name="Engine", items=_engine_items, description="Which inference engine bakes")
-    weights: EnumProperty(name="Network Weights", default=DEFAULT_WEIGHTS.upper(), items=[
-        ("INT4", "4-bit (fast)", "The expert weights rounded to 4-bit blocks: about 3.5x faster per frame "
-         "for one wolf, and the motion-quality checks pass the same"),
-        ("FLOAT32", "Full precision", "The weights as the model file stores them (faster for large packs)")],
-        description="How the network's expert weights are run")
-
-    def draw(self, context):
-        from .core.engine import onnxruntime_available
-        from .core.model_files import BUNDLED_MODEL
-        layout = self.layout
-        layout.prop(self, "model_path")
-        layout.prop(self, "threads")
-        layout.prop(self, "engine")
-        layout.prop(self, "weights")
-        active = "onnxruntime" if onnxruntime_available() and self.engine != "NUMPY" else "numpy (slower fallback)"
-        layout.label(text=f"Active engine: {active}", icon="INFO")
-        if not self.model_path and not BUNDLED_MODEL.exists():
-            layout.label(text="No trained model is bundled: bakes use a stand-in with random weights.", icon="ERROR")
-
-
-def preferences(context=None):
-    """The add-on preferences, or None when the add-on runs unregistered in a test."""
-    context = context or bpy.context
-    addon = context.preferences.addons.get(__package__)
-    return addon.preferences if addon else None
-
-
-CLASSES = (MANN_PG_point, MANN_PG_wolf, MANN_AP_preferences)
+def is_registered() -> bool:
+    """Whether the add-on's settings exist (False once the add-on was disabled)."""
+    return hasattr(bpy.types.Object, "mann")
 
 
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    bpy.types.Object.mann_point = PointerProperty(type=MANN_PG_point)
-    bpy.types.Object.mann = PointerProperty(type=MANN_PG_wolf)
+    bpy.types.Object.mann_point = PointerProperty(type=MANN_PG_point, override=OVERRIDABLE)
+    bpy.types.Object.mann = PointerProperty(type=MANN_PG_wolf, override=OVERRIDABLE)
 
 
 def unregister():

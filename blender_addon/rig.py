@@ -42,7 +42,7 @@ def _bone_tails(heads: np.ndarray) -> np.ndarray:
     return tails
 
 
-def build_armature(name: str = WOLF_NAME) -> bpy.types.Object:
+def build_armature(context, name: str = WOLF_NAME) -> bpy.types.Object:
     """A new armature object (not linked to any collection) in the standing rest pose."""
     heads, _ = rest_pose()
     tails = _bone_tails(heads)
@@ -50,9 +50,9 @@ def build_armature(name: str = WOLF_NAME) -> bpy.types.Object:
     arm.display_type = "OCTAHEDRAL"
     obj = bpy.data.objects.new(name, arm)
     # Edit bones need the object in a scene in edit mode; build through a temporary scene link.
-    scene = bpy.context.scene
+    scene = context.scene
     scene.collection.objects.link(obj)
-    view_layer = bpy.context.view_layer
+    view_layer = context.view_layer
     previous = view_layer.objects.active
     view_layer.objects.active = obj
     bpy.ops.object.mode_set(mode="EDIT")
@@ -123,13 +123,15 @@ def add_wolf(context, location) -> bpy.types.Object:
     """Create a wolf at `location`: its collection, armature, body and empty path collection."""
     wolf_collection = bpy.data.collections.new(WOLF_NAME)
     context.scene.collection.children.link(wolf_collection)
-    armature = build_armature()
+    armature = build_armature(context)
     armature.location = location
     wolf_collection.objects.link(armature)
     wolf_collection.objects.link(build_body(armature))
     path = bpy.data.collections.new(armature.name + " Path")
     wolf_collection.children.link(path)
     armature.mann.path = path
+    armature.mann.is_character = True
+    armature.mann.owner = armature.name
     for obj in context.view_layer.objects:
         obj.select_set(False)
     armature.select_set(True)
@@ -147,8 +149,3 @@ def missing_bones(armature: bpy.types.Object) -> list[str]:
 def bone_rest_matrices(armature: bpy.types.Object) -> np.ndarray:
     """Each bone's rest matrix (27, 4, 4) in armature space, in skeleton order."""
     return np.array([np.array(armature.data.bones[n].matrix_local) for n in skeleton.BONE_NAMES])
-
-
-def is_wolf(obj) -> bool:
-    return obj is not None and obj.type == "ARMATURE" and obj.mann.path is not None
-

@@ -74,3 +74,23 @@ def open_model(path: str | os.PathLike | None = None, threads: int = 1, backend:
     if chosen is None and Path(path) != BUNDLED_MODEL:
         return engine, STAND_IN_NOTICE
     return engine, f"'{Path(path).name}' is a STAND-IN model with random weights: the motion is a placeholder."
+
+
+# The bundled model's terms, in the add-on preferences, the manifest's README and the README.
+BUNDLED_MODEL_LICENCE = ("The bundled model was trained on the MANN dog motion capture of the University of "
+                         "Edinburgh and is for research and education use only; the add-on's GPL licence "
+                         "covers the code, not the model.")
+
+
+def model_fingerprint(path: str | os.PathLike) -> str | None:
+    """What identifies a model file's content (a hash of its bytes), or None when it cannot be
+    read: a model replaced in place, whatever its modification time, gets a new fingerprint."""
+    import hashlib
+    digest = hashlib.blake2b(digest_size=16)
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+    except OSError:
+        return None
+    return digest.hexdigest()

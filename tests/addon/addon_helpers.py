@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
-from blender_addon import bake
+from blender_addon.bake import BakeJob
+from blender_addon.preferences import EngineSettings, engine_for
+from blender_addon.scene import control_points
 from blender_addon.core import skeleton
 from blender_addon.core.features import STYLE_INDEX
 
@@ -24,7 +26,7 @@ def enable_addon():
     """Enable the add-on the way Blender does (addon_utils), so its preferences exist."""
     import addon_utils
     addon_utils.enable(ADDON, default_set=True, handle_error=_raise)
-    from blender_addon.properties import preferences
+    from blender_addon.preferences import preferences
     assert preferences(bpy.context) is not None, "the add-on's preferences were not registered"
 
 
@@ -86,16 +88,17 @@ def world_heads(wolf) -> np.ndarray:
     return np.array([tuple(matrix @ wolf.pose.bones[name].head) for name in skeleton.BONE_NAMES])
 
 
-def engine_motion(wolf, scene=None):
-    """What the engine computes for this wolf's path at the scene's rate (world coordinates)."""
-    from blender_addon.core.rollout import synthesize
-    scene = scene or bpy.context.scene
-    engine, _ = bake.engine_for(bpy.context)
-    settings = wolf.mann
-    ground = bake.ground_height_function(bpy.context, settings.ground) if settings.post_process else None
-    return synthesize(engine, [bake.path_spec(wolf).timeline()], fps=bake.scene_fps(scene),
-                      control=settings.control, correction=settings.correction,
-                      post_process=settings.post_process, ground_height=ground)[0]
+def current_engine():
+    """The engine and its notice, as the preferences choose them."""
+    return engine_for(EngineSettings.from_context(bpy.context))
+
+
+def engine_motion(wolf):
+    """What the engine computes for this wolf's path (world coordinates, the scene's rate):
+    a bake job run to its end, without writing anything."""
+    job = BakeJob(bpy.context, wolf)
+    job.run()
+    return job.world_motion()
 
 
 def scene_state() -> dict:
@@ -157,13 +160,15 @@ def operator_error(operator, *args, **kwargs) -> str:
     """Call a bpy.ops operator that must fail; return its ERROR report's sentence.
 
     bpy.ops turns an ERROR report into a RuntimeError("Error: <message>") (the return value,
-    {'CANCELLED'}, is not visible then: `call_directly` checks that)."""
+    {'CANCELLED'}, is not visible then: `call_directly` checks that), and a failing poll with
+    its poll_message_set sentence into RuntimeError("Operator bpy.ops.<id>.poll() <message>")."""
     with pytest.raises(RuntimeError) as info:
         operator(*args, **kwargs)
     text = str(info.value).strip()
-    assert text.startswith("Error: "), text
+    poll = re.match(r"^Operator bpy\.ops\.\w+\.\w+\.poll\(\) (.*)$", text)
+    assert text.startswith("Error: ") or poll, text
     assert "\n" not in text, f"more than one report: {text!r}"
-    message = text[len("Error: "):]
+    message = poll.group(1) if poll else text[len("Error: "):]
     assert_one_sentence(message)
     return message
 

@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 
 from blender_addon.core.engine import WEIGHTS  # noqa: E402
 from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
+from blender_addon.preferences import EngineSettings, engine_for  # noqa: E402
 
 ADDON = "blender_addon"
 
@@ -57,7 +58,7 @@ def _scene(seconds: float, fps: int):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     addon_utils.enable(ADDON, default_set=True, handle_error=_raise)
     from blender_addon.core.model_files import stand_in_model_path
-    from blender_addon.properties import preferences
+    from blender_addon.preferences import preferences
     model = stand_in_model_path()  # thesis size: 8 experts, 512 hidden
     preferences(bpy.context).model_path = str(model)
     scene = bpy.context.scene
@@ -112,13 +113,13 @@ def _keyframe_insert(wolf, rotations, location, contacts, frames: int) -> float:
 
 def main() -> int:
     args = _arguments()
-    from blender_addon import bake
-    from blender_addon.properties import preferences
+    from blender_addon import action_writer, bake
+    from blender_addon.preferences import preferences
 
     wolf, model = _scene(args.seconds, args.fps)
     preferences(bpy.context).threads = args.threads
     preferences(bpy.context).weights = args.weights.upper()
-    bake.engine_for(bpy.context)  # load the model outside the timings (cached per model file)
+    engine_for(EngineSettings.from_context(bpy.context))  # load the model outside the timings (cached per model file)
 
     # 1. The operator, end to end: what the user waits for.
     start = time.perf_counter()
@@ -132,10 +133,10 @@ def main() -> int:
     job.run()
     rollout_seconds = time.perf_counter() - start
     start = time.perf_counter()
-    job.finish()
+    job.finish(bpy.context.view_layer)
     write_seconds = time.perf_counter() - start
     start = time.perf_counter()
-    rotations, location = bake.pose_channels(wolf, job.motion)  # the conversion part of the writing
+    rotations, location = action_writer.pose_channels(wolf, job.wolf_matrix, job.world_motion())  # the conversion part of the writing
     convert_seconds = time.perf_counter() - start
     frames = job.motion.frames
     network_frames = int(round(job.duration * 60)) + 1
@@ -163,7 +164,7 @@ def main() -> int:
 
     figures = {
         "blender": bpy.app.version_string, "model": os.path.basename(str(model)),
-        "engine": bake.engine_for(bpy.context)[0].backend, "threads": args.threads, "weights": args.weights,
+        "engine": engine_for(EngineSettings.from_context(bpy.context))[0].backend, "threads": args.threads, "weights": args.weights,
         "path_seconds": job.duration, "scene_fps": args.fps, "frames": frames, "network_frames": network_frames,
         "fcurves": curves, "keys": curves * frames,
         "operator_seconds": operator_seconds, "rollout_seconds": rollout_seconds,

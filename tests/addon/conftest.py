@@ -53,7 +53,7 @@ def addon(small_model):
     from addon_helpers import enable_addon
     factory_reset()
     enable_addon()
-    from blender_addon.properties import preferences
+    from blender_addon.preferences import preferences
     preferences(bpy.context).model_path = str(small_model)
     yield bpy.context.scene
     factory_reset()

@@ -177,7 +177,7 @@ def _child(request_path: str) -> None:
         return
 
     import numpy as np
-    bake = sys.modules[f"{MODULE}.bake"]
+    engine_cache = sys.modules[f"{MODULE}.preferences"]
     for obj in list(bpy.data.objects):  # the default cube, camera and light (factory settings would
         bpy.data.objects.remove(obj)     # also reset the preferences, disabling the extension)
     scene = bpy.context.scene
@@ -197,7 +197,7 @@ def _child(request_path: str) -> None:
     ort = sys.modules.get("onnxruntime")
     result["onnxruntime_file"] = getattr(ort, "__file__", None)
     result["onnxruntime_version"] = getattr(ort, "__version__", None)
-    engines = list(bake._ENGINES.values())
+    engines = list(engine_cache._ENGINES.values())
     result["engines"] = [{"backend": e.backend, "path": e.path, "stand_in": e.is_stand_in, "notice": n}
                          for e, n in engines]
 

@@ -8,7 +8,8 @@ bpy = pytest.importorskip("bpy")
 import numpy as np  # noqa: E402
 
 from addon_helpers import PATH, add_wolf, set_style  # noqa: E402
-from blender_addon import bake, rig  # noqa: E402
+from blender_addon import rig  # noqa: E402
+from blender_addon.scene import control_points  # noqa: E402
 from blender_addon.core import skeleton  # noqa: E402
 from blender_addon.core.features import NUM_STYLES, STYLE_INDEX  # noqa: E402
 
@@ -45,7 +46,7 @@ def test_each_wolf_gets_its_own_path():
     first = add_wolf(points=PATH[:2])
     second = add_wolf(points=PATH[:3], cursor=(5.0, 0.0, 0.0))
     assert first.mann.path != second.mann.path
-    assert len(bake.control_points(first)) == 2 and len(bake.control_points(second)) == 3
+    assert len(control_points(first)) == 2 and len(control_points(second)) == 3
     assert second.name != first.name
 
 
@@ -71,7 +72,7 @@ def test_points_are_appended_last_at_the_cursor_or_the_given_location():
     assert bpy.ops.mann.add_control_point(location=(2.0, -1.0, 0.0)) == {"FINISHED"}
     bpy.context.scene.cursor.location = (4.0, 3.0, 0.0)
     assert bpy.ops.mann.add_control_point() == {"FINISHED"}
-    points = bake.control_points(wolf)
+    points = control_points(wolf)
     assert len(points) == 3
     bpy.context.view_layer.update()
     np.testing.assert_allclose([tuple(p.matrix_world.translation) for p in points],
@@ -83,7 +84,7 @@ def test_points_are_appended_last_at_the_cursor_or_the_given_location():
 
 def test_point_properties_and_their_defaults():
     wolf = add_wolf(points=PATH[:1])
-    point = bake.control_points(wolf)[0]
+    point = control_points(wolf)[0]
     assert len(point.mann_point.styles) == NUM_STYLES == 9
     expected = [0.0] * 9
     expected[STYLE_INDEX["move"]] = 1.0
@@ -99,9 +100,9 @@ def test_point_properties_and_their_defaults():
 
 def test_new_points_copy_the_styles_of_the_last_point():
     wolf = add_wolf(points=PATH[:2])
-    set_style(bake.control_points(wolf)[-1], sit=0.7, idle=0.3)
+    set_style(control_points(wolf)[-1], sit=0.7, idle=0.3)
     bpy.ops.mann.add_control_point(location=(9.0, 9.0, 0.0))
-    new = bake.control_points(wolf)[-1]
+    new = control_points(wolf)[-1]
     assert new.mann_point.styles[STYLE_INDEX["sit"]] == pytest.approx(0.7)
     assert new.mann_point.styles[STYLE_INDEX["idle"]] == pytest.approx(0.3)
     assert new.mann_point.styles[STYLE_INDEX["move"]] == pytest.approx(0.0)
@@ -110,21 +111,21 @@ def test_new_points_copy_the_styles_of_the_last_point():
 
 def test_a_point_of_the_path_being_active_selects_its_wolf():
     wolf = add_wolf(points=PATH[:2])
-    point = bake.control_points(wolf)[0]
+    point = control_points(wolf)[0]
     bpy.context.view_layer.objects.active = point
     assert bpy.ops.mann.add_control_point(location=(7.0, 0.0, 0.0)) == {"FINISHED"}
-    assert len(bake.control_points(wolf)) == 3
+    assert len(control_points(wolf)) == 3
 
 
 def test_reorder_and_remove_points():
     wolf = add_wolf()
-    names = [p.name for p in bake.control_points(wolf)]
+    names = [p.name for p in control_points(wolf)]
     assert bpy.ops.mann.point_action(action="DOWN", index=0) == {"FINISHED"}
-    assert [p.name for p in bake.control_points(wolf)] == [names[1], names[0]] + names[2:]
+    assert [p.name for p in control_points(wolf)] == [names[1], names[0]] + names[2:]
     assert bpy.ops.mann.point_action(action="UP", index=1) == {"FINISHED"}
-    assert [p.name for p in bake.control_points(wolf)] == names
+    assert [p.name for p in control_points(wolf)] == names
     assert bpy.ops.mann.point_action(action="REMOVE", index=1) == {"FINISHED"}
-    assert [p.name for p in bake.control_points(wolf)] == [names[0]] + names[2:]
+    assert [p.name for p in control_points(wolf)] == [names[0]] + names[2:]
     assert names[1] not in bpy.data.objects
 
 
@@ -132,7 +133,7 @@ def test_snap_to_ground_puts_points_on_z_zero_without_a_ground_object():
     wolf = add_wolf(points=[(0.0, 0.0, 1.0), (0.0, -2.0, -0.5)])
     assert bpy.ops.mann.snap_to_ground() == {"FINISHED"}
     bpy.context.view_layer.update()
-    assert [p.matrix_world.translation.z for p in bake.control_points(wolf)] == pytest.approx([0.0, 0.0])
+    assert [p.matrix_world.translation.z for p in control_points(wolf)] == pytest.approx([0.0, 0.0])
 
 
 def test_snap_to_ground_follows_the_ground_object():
@@ -143,4 +144,4 @@ def test_snap_to_ground_follows_the_ground_object():
     bpy.context.view_layer.objects.active = wolf
     assert bpy.ops.mann.snap_to_ground() == {"FINISHED"}
     bpy.context.view_layer.update()
-    assert [p.matrix_world.translation.z for p in bake.control_points(wolf)] == pytest.approx([0.3, 0.3], abs=1e-5)
+    assert [p.matrix_world.translation.z for p in control_points(wolf)] == pytest.approx([0.3, 0.3], abs=1e-5)

@@ -13,10 +13,11 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_helpers import PATH, add_wolf, assert_one_sentence, call_directly, operator_error, scene_state  # noqa: E402
-from blender_addon import bake, operators  # noqa: E402
+from blender_addon import operators  # noqa: E402
+from blender_addon.scene import control_points  # noqa: E402
 from blender_addon.core import model_files  # noqa: E402
 from blender_addon.core.mann_model import random_mann_weights, standard_metadata, write_mann_onnx  # noqa: E402
-from blender_addon.properties import preferences  # noqa: E402
+from blender_addon.preferences import preferences  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("addon")
 
@@ -67,7 +68,7 @@ def test_too_few_points(count):
 
 def test_a_point_with_a_nan_location():
     wolf = add_wolf()
-    point = bake.control_points(wolf)[2]
+    point = control_points(wolf)[2]
     point.location = (math.nan, 0.0, 0.0)
     assert_bake_refused(point.name, "finite")
 
@@ -77,7 +78,7 @@ def test_adding_a_point_at_a_nan_location():
     before = scene_state()
     message = operator_error(bpy.ops.mann.add_control_point, location=(0.0, math.inf, math.nan))
     assert "finite" in message
-    assert scene_state() == before and len(bake.control_points(wolf)) == 2
+    assert scene_state() == before and len(control_points(wolf)) == 2
 
 
 def test_a_missing_model_file(tmp_path):

@@ -9,9 +9,11 @@ bpy = pytest.importorskip("bpy")
 
 import numpy as np  # noqa: E402
 
-from addon_helpers import (add_wolf, baked_curves, call_directly, engine_motion, key_frames,  # noqa: E402
+from addon_helpers import (add_wolf, baked_curves, call_directly, current_engine, engine_motion, key_frames,  # noqa: E402
                            scene_state, world_heads)
 from blender_addon import bake, operators  # noqa: E402
+from blender_addon.ground import ground_height_function  # noqa: E402
+from blender_addon.scene import control_points, path_spec  # noqa: E402
 from blender_addon.core import skeleton  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("addon")
@@ -34,9 +36,9 @@ def test_bake_keys_every_frame_of_the_duration(fps, fps_base, frame_start, varia
     wolf = add_wolf()
     wolf.mann.frame_start = frame_start
     if variant == "hold":
-        bake.control_points(wolf)[1].mann_point.motion_time = 1.5
+        control_points(wolf)[1].mann_point.motion_time = 1.5
     wolf.mann.cyclic = variant == "cyclic"
-    duration = bake.path_spec(wolf).timeline().duration
+    duration = path_spec(wolf).timeline().duration
     assert duration == pytest.approx({"open": 3.0, "hold": 4.5, "cyclic": 4.0}[variant], abs=0.75)
     frames = math.floor(duration * fps / fps_base + 1e-6) + 1
 
@@ -124,7 +126,7 @@ def test_post_processed_bake_on_a_ground_mesh_matches_the_engine(post_process):
     wolf = add_wolf()
     wolf.mann.ground, wolf.mann.post_process = ground, post_process
     bpy.context.view_layer.objects.active = wolf
-    height = bake.ground_height_function(bpy.context, ground)
+    height = ground_height_function(bpy.context.evaluated_depsgraph_get(), ground)
     assert height(np.array([0.0]), np.array([-2.0]))[0] == pytest.approx(0.4, abs=0.01)
     assert np.isnan(height(np.array([50.0]), np.array([0.0]))[0])
 
@@ -165,7 +167,7 @@ def test_baking_twice_leaves_one_baked_action():
     wolf = add_wolf()
     assert bpy.ops.mann.bake() == {"FINISHED"}
     first = wolf.animation_data.action.name
-    bake.control_points(wolf)[-1].location.x += 1.0
+    control_points(wolf)[-1].location.x += 1.0
     assert bpy.ops.mann.bake() == {"FINISHED"}
     assert [a.name for a in bpy.data.actions] == [first] == [wolf.animation_data.action.name]
     assert wolf.mann.baked_action == wolf.animation_data.action
@@ -230,7 +232,7 @@ def test_an_abandoned_job_leaves_the_scene_exactly_as_before():
 def test_abandoning_a_rebake_keeps_the_previous_bake():
     wolf = long_wolf()
     bpy.ops.mann.bake()
-    bake.control_points(wolf)[-1].mann_point.motion_time = 1.0  # an edit, then a re-bake started...
+    control_points(wolf)[-1].mann_point.motion_time = 1.0  # an edit, then a re-bake started...
     before = scene_state()
     job = bake.BakeJob(bpy.context, wolf)
     job.step()
@@ -243,7 +245,7 @@ def test_a_finished_job_bakes_the_same_as_the_operator():
     job = bake.BakeJob(bpy.context, wolf)
     job.run()
     assert job.done and job.fraction == 1.0
-    assert "Baked" in job.finish()
+    assert "Baked" in job.finish(bpy.context.view_layer)
     keys = scene_state()["keys"]
     assert bpy.ops.mann.bake() == {"FINISHED"}
     assert scene_state()["keys"] == keys
@@ -278,6 +280,9 @@ class _Context:
         self.window_manager, self.workspace = _WindowManager(), _Workspace()
         self.scene, self.preferences = bpy.context.scene, bpy.context.preferences
         self.active_object, self.view_layer = bpy.context.active_object, bpy.context.view_layer
+
+    def evaluated_depsgraph_get(self):
+        return bpy.context.evaluated_depsgraph_get()
 
 
 class _Event:
@@ -370,12 +375,12 @@ def test_undo_restores_the_scene_before_the_bake():
 
 
 def test_the_numpy_engine_preference_bakes_the_same_motion():
-    from blender_addon.properties import preferences
+    from blender_addon.preferences import preferences
     wolf = add_wolf(points=[(0.0, 0.0, 0.0), (0.0, -1.5, 0.0), (1.0, -3.0, 0.0)])
     bpy.ops.mann.bake()
     ort_keys = scene_state()["keys"]
     preferences(bpy.context).engine = "NUMPY"
-    assert bake.engine_for(bpy.context)[0].backend == "numpy"
+    assert current_engine()[0].backend == "numpy"
     bpy.ops.mann.bake()
     numpy_keys = scene_state()["keys"]
     for a, b in zip(next(iter(ort_keys.values())), next(iter(numpy_keys.values()))):

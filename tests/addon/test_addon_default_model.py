@@ -7,8 +7,9 @@ bpy = pytest.importorskip("bpy")
 
 import numpy as np  # noqa: E402
 
-from addon_helpers import add_wolf, call_directly, engine_motion, world_heads  # noqa: E402
-from blender_addon import bake, operators  # noqa: E402
+from addon_helpers import add_wolf, call_directly, current_engine, engine_motion, world_heads  # noqa: E402
+from blender_addon import operators  # noqa: E402
+from blender_addon.scene import path_spec, scene_fps  # noqa: E402
 
 MM = 1e-3
 
@@ -18,14 +19,14 @@ def test_without_preferences_the_bake_uses_the_default_model(empty_blender):
     one is bundled, the thesis-size stand-in, and says so."""
     import blender_addon
     from blender_addon.core.model_files import BUNDLED_MODEL, STAND_IN_NOTICE, open_model, stand_in_model_path
-    from blender_addon.properties import preferences
+    from blender_addon.preferences import preferences
     blender_addon.register()
     try:
         assert preferences(bpy.context) is None
         wolf = add_wolf(points=[(0.0, 0.0, 0.0), (0.0, -1.5, 0.0)])
         result, reports, _ = call_directly(operators.MANN_OT_bake)
         assert result == {"FINISHED"}
-        engine, notice = bake.engine_for(bpy.context)
+        engine, notice = current_engine()
         expected = BUNDLED_MODEL if BUNDLED_MODEL.exists() else stand_in_model_path()
         assert engine.path == str(expected)
         if not BUNDLED_MODEL.exists():
@@ -37,7 +38,7 @@ def test_without_preferences_the_bake_uses_the_default_model(empty_blender):
         from blender_addon.core.rollout import synthesize
         # The wolf's own settings: Blender stores them as float32, and the 4-bit network's int8
         # rounding of its layer inputs turns a 1e-8 difference in the control into 1e-4 m.
-        direct = synthesize(reference, [bake.path_spec(wolf).timeline()], fps=bake.scene_fps(bpy.context.scene),
+        direct = synthesize(reference, [path_spec(wolf).timeline()], fps=scene_fps(bpy.context.scene),
                             control=wolf.mann.control, correction=wolf.mann.correction)[0]
         np.testing.assert_allclose(motion.positions, direct.positions, atol=1e-6)
         scene = bpy.context.scene

@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 
 from addon_helpers import (PATH, add_wolf, baked_curves, enable_addon, key_frames, operator_error, scene_state,  # noqa: E402
                            set_style, world_heads)
-from blender_addon import bake  # noqa: E402
+from blender_addon.scene import control_points, path_spec  # noqa: E402
 from blender_addon.core.features import STYLE_INDEX  # noqa: E402
 from blender_addon.core.io import read_path  # noqa: E402
 
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.usefixtures("addon")
 
 def authored_wolf():
     wolf = add_wolf()
-    points = bake.control_points(wolf)
+    points = control_points(wolf)
     set_style(points[1], sit=1.0)
     points[1].mann_point.motion_time = 1.5
     set_style(points[2], move=0.5, sneak=0.5)
@@ -38,7 +38,7 @@ def test_properties_and_the_baked_action_survive_save_and_reload(tmp_path):
     probe = scene.frame_start + 17
     scene.frame_set(probe)
     heads = world_heads(wolf)
-    names = [p.name for p in bake.control_points(wolf)]
+    names = [p.name for p in control_points(wolf)]
     before = scene_state()
     curves_before = {k: key_frames(fc).tolist() for k, fc in baked_curves(wolf).items()}
 
@@ -54,7 +54,7 @@ def test_properties_and_the_baked_action_survive_save_and_reload(tmp_path):
     settings = wolf.mann
     assert (settings.cyclic, settings.frame_start) == (False, 5)
     assert (settings.time_interval, settings.control, settings.correction) == pytest.approx((1.25, 0.4, 0.7))
-    assert settings.path is not None and [p.name for p in bake.control_points(wolf)] == names
+    assert settings.path is not None and [p.name for p in control_points(wolf)] == names
     assert settings.baked_action == wolf.animation_data.action
     held = bpy.data.objects[names[1]].mann_point
     assert held.motion_time == pytest.approx(1.5) and held.styles[STYLE_INDEX["sit"]] == pytest.approx(1.0)
@@ -79,19 +79,19 @@ def test_path_json_round_trip(tmp_path):
     assert len(data["control_points"]) == 4
     assert data["control_points"][1]["styles"] == {"sit": 1.0}
     assert data["control_points"][1]["motion_time"] == pytest.approx(1.5)
-    original = bake.path_spec(wolf)
+    original = path_spec(wolf)
     spec = read_path(exported)
     np.testing.assert_allclose(spec.positions, original.positions, atol=1e-6)
 
     # Into a second wolf that had other points: they are replaced.
     other = add_wolf(points=[(9.0, 9.0, 0.0)] * 2, cursor=(9.0, 9.0, 0.0))
     assert bpy.ops.mann.import_path(filepath=str(exported)) == {"FINISHED"}
-    imported = bake.path_spec(other)
+    imported = path_spec(other)
     np.testing.assert_allclose(imported.positions, original.positions, atol=1e-6)
     np.testing.assert_allclose(imported.styles, original.styles, atol=1e-6)
     np.testing.assert_allclose(imported.motion_times, original.motion_times, atol=1e-6)
     assert (imported.cyclic, imported.time_interval) == (True, pytest.approx(1.25))
-    assert len(bake.control_points(other)) == 4
+    assert len(control_points(other)) == 4
 
     again = tmp_path / "again.json"
     assert bpy.ops.mann.export_path(filepath=str(again)) == {"FINISHED"}
@@ -108,7 +108,7 @@ def test_the_example_path_imports_and_bakes():
         pytest.skip("no examples/demo_path.json")
     wolf = add_wolf(points=[])
     assert bpy.ops.mann.import_path(filepath=str(example)) == {"FINISHED"}
-    assert len(bake.control_points(wolf)) == len(read_path(example).positions)
+    assert len(control_points(wolf)) == len(read_path(example).positions)
     assert bpy.ops.mann.bake() == {"FINISHED"}
 
 
@@ -122,7 +122,7 @@ def test_a_bad_path_file_changes_nothing(tmp_path):
     operator_error(bpy.ops.mann.import_path, filepath=str(bad))
     operator_error(bpy.ops.mann.import_path, filepath=str(tmp_path / "missing.json"))
     assert scene_state() == before
-    assert len(bake.control_points(wolf)) == 4
+    assert len(control_points(wolf)) == 4
 
 
 def test_exporting_to_an_unwritable_place_is_one_sentence(tmp_path):
@@ -150,11 +150,11 @@ def test_path_json_round_trips_any_authored_values(tmp_path):
            interval=floats(0.125, 5.0))
     def round_trip(points, cyclic, interval):
         bpy.context.view_layer.objects.active = wolf
-        for old in bake.control_points(wolf):
+        for old in control_points(wolf):
             bpy.data.objects.remove(old)
         for location, styles, hold in points:
             assert bpy.ops.mann.add_control_point(location=location) == {"FINISHED"}
-            added = bake.control_points(wolf)[-1]
+            added = control_points(wolf)[-1]
             added.mann_point.styles, added.mann_point.motion_time = styles, hold
         wolf.mann.cyclic, wolf.mann.time_interval = cyclic, interval
         exported = tmp_path / "random.json"
@@ -162,7 +162,7 @@ def test_path_json_round_trips_any_authored_values(tmp_path):
         bpy.context.view_layer.objects.active = target
         assert bpy.ops.mann.import_path(filepath=str(exported)) == {"FINISHED"}
         bpy.context.view_layer.update()
-        a, b = bake.path_spec(wolf), bake.path_spec(target)
+        a, b = path_spec(wolf), path_spec(target)
         np.testing.assert_allclose(b.positions, a.positions, rtol=1e-6, atol=1e-6)
         np.testing.assert_array_equal(b.styles, a.styles)
         np.testing.assert_array_equal(b.motion_times, a.motion_times)

@@ -6,11 +6,12 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import blender_addon  # noqa: E402
-from blender_addon import operators, overlay, panels, properties  # noqa: E402
+from blender_addon import operators, overlay, panels, path_edit, preferences, properties  # noqa: E402
 
 OPERATORS = ("add_wolf", "add_control_point", "bake", "clear_bake", "point_action", "snap_to_ground",
              "export_path", "import_path")
-CLASSES = properties.CLASSES + operators.CLASSES + panels.CLASSES
+CLASSES = properties.CLASSES + preferences.CLASSES + operators.CLASSES + panels.CLASSES
+HANDLERS = [path_edit._on_depsgraph_update, overlay._on_depsgraph]
 
 
 def registered_operators() -> set[str]:
@@ -30,7 +31,7 @@ def our_handlers() -> list:
 
 
 def add_menu_functions() -> list:
-    draw = bpy.types.VIEW3D_MT_add.draw
+    draw = bpy.types.VIEW3D_MT_armature_add.draw
     return [f for f in getattr(draw, "_draw_funcs", ()) if getattr(f, "__module__", "").startswith("blender_addon")]
 
 
@@ -38,8 +39,8 @@ def assert_registered() -> None:
     assert registered_operators() == set(OPERATORS)
     assert hasattr(bpy.types.Object, "mann") and hasattr(bpy.types.Object, "mann_point")
     assert all(cls.is_registered for cls in CLASSES)
-    assert our_handlers() == [overlay._on_depsgraph], "exactly one depsgraph handler"
-    assert len(add_menu_functions()) == 1, "exactly one entry in Add menu"
+    assert our_handlers() == HANDLERS, "exactly one depsgraph handler of each module"
+    assert len(add_menu_functions()) == 1, "exactly one entry in Add > Armature"
 
 
 def assert_unregistered() -> None:
@@ -73,7 +74,7 @@ def test_enable_and_disable_through_addon_utils(empty_blender):
     for _ in range(2):
         assert addon_utils.enable("blender_addon", default_set=True, handle_error=_raise) is not None
         assert_registered()
-        assert properties.preferences(bpy.context) is not None
+        assert preferences.preferences(bpy.context) is not None
         addon_utils.disable("blender_addon", default_set=True, handle_error=_raise)
         assert_unregistered()
 
@@ -94,7 +95,7 @@ def test_handlers_survive_opening_a_file(addon, tmp_path):
     path = str(tmp_path / "empty.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
-    assert our_handlers() == [overlay._on_depsgraph]
+    assert our_handlers() == HANDLERS
 
 
 def test_background_mode_adds_no_draw_callbacks(addon):
