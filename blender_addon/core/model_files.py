@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,10 @@ from .features import (BoneState, NUM_BONES, NUM_FUTURE_SAMPLES, NUM_SAMPLES, NU
 from .mann_model import write_stand_in_model
 
 BUNDLED_MODEL = Path(__file__).resolve().parent.parent / "models" / "mann_wolf.onnx"
+# The bundled model's terms, word for word in the add-on preferences, the zip's README and the README.
+BUNDLED_MODEL_LICENCE = ("The bundled model was trained on the MANN dog motion capture of the University of "
+                         "Edinburgh and is for research and education use only; the add-on's GPL licence "
+                         "covers the code, not the model.")
 STAND_IN_NOTICE = ("No trained model is bundled yet, so this uses a STAND-IN model with random weights: "
                    "the motion is a placeholder, not a trained wolf.")
 _STAND_IN_SPEED = 1.0  # m/s: the stand-in's mean output walks straight ahead in the standing pose
@@ -76,21 +81,18 @@ def open_model(path: str | os.PathLike | None = None, threads: int = 1, backend:
     return engine, f"'{Path(path).name}' is a STAND-IN model with random weights: the motion is a placeholder."
 
 
-# The bundled model's terms, in the add-on preferences, the manifest's README and the README.
-BUNDLED_MODEL_LICENCE = ("The bundled model was trained on the MANN dog motion capture of the University of "
-                         "Edinburgh and is for research and education use only; the add-on's GPL licence "
-                         "covers the code, not the model.")
-
-
 def model_fingerprint(path: str | os.PathLike) -> str | None:
-    """What identifies a model file's content (a hash of its bytes), or None when it cannot be
-    read: a model replaced in place, whatever its modification time, gets a new fingerprint."""
-    import hashlib
-    digest = hashlib.blake2b(digest_size=16)
+    """What identifies a model file's content, for an engine cache: its size and the CRC-32 of
+    its bytes (all of them: a file replaced in place with the same size and modification time
+    gets a new fingerprint). CRC-32, not a cryptographic hash: it only has to notice a change,
+    and it is several times faster (about 16 ms for the 24 MB bundled model on a slow core).
+    None when the file cannot be read (opening it then says why)."""
+    checksum, size = 0, 0
     try:
         with open(path, "rb") as f:
             for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
+                checksum = zlib.crc32(block, checksum)
+                size += len(block)
     except OSError:
         return None
-    return digest.hexdigest()
+    return f"{size}:{checksum:08x}"
