@@ -79,12 +79,30 @@ def add_point(scene, wolf, location, styles=None, motion_time: float = 0.0, name
     return empty
 
 
+def library_points(wolf) -> int:
+    """How many of the path's first entries come from the library (on a library override they
+    cannot be moved or removed: only entries added on the override can)."""
+    override = wolf.override_library
+    reference = override.reference if override is not None else None
+    return len(reference.mann.points) if reference is not None else 0
+
+
+def _check_local(wolf, *indices: int) -> None:
+    fixed = library_points(wolf)
+    for index in indices:
+        if index < fixed:
+            raise SceneError(f"Control point {index + 1} of '{wolf.name}' comes from its library; reorder or "
+                             "remove the library's points in the library file.")
+
+
 def move_point(wolf, index: int, target: int) -> None:
+    _check_local(wolf, index, target)
     wolf.mann.points.move(index, target)
     wolf.mann.active_point = target
 
 
 def remove_point(wolf, index: int) -> None:
+    _check_local(wolf, index)
     empty = wolf.mann.points[index].object
     wolf.mann.points.remove(index)
     if empty is not None:
@@ -95,6 +113,9 @@ def remove_point(wolf, index: int) -> None:
 def replace_points(scene, wolf, spec) -> None:
     """Make `spec` (a core PathSpec in world coordinates) the character's path and settings."""
     check_editable(wolf)
+    if library_points(wolf):
+        raise SceneError(f"'{wolf.name}' is a library override whose control points come from its library; "
+                         "import the path in the library file.")
     for i in reversed(range(len(wolf.mann.points))):
         remove_point(wolf, i)
     for i, position in enumerate(spec.positions):
@@ -151,12 +172,30 @@ def _transforming(window_manager) -> bool:
     return False
 
 
+def unclaimed(scene) -> list:
+    """The scene's characters whose points may still be another's (copies, renamed ones)."""
+    return [wolf for wolf in characters(scene) if wolf.mann.owner != wolf.name]
+
+
+def claim_all() -> float | None:
+    """A timer: give every copied character its own points once the operator that copied it,
+    and any move of the copy (Shift-D drags it), has ended; until then, look again shortly."""
+    context = bpy.context  # a timer is an entry point: it gets no context argument
+    if _transforming(context.window_manager):
+        return 0.1
+    for scene in bpy.data.scenes:
+        for wolf in unclaimed(scene):
+            claim_points(scene, wolf)
+    return None
+
+
 @bpy.app.handlers.persistent
 def _on_depsgraph_update(scene, depsgraph=None) -> None:
-    if _transforming(bpy.context.window_manager):
-        return
-    for wolf in characters(scene):
-        claim_points(scene, wolf)
+    # Not here and now: this runs inside the operator that made the copy (Shift-D's duplicate,
+    # before its move), so the copy's place is not known yet. Operators claim too, before they
+    # use a character's points (background Blender runs no timers).
+    if unclaimed(scene) and not bpy.app.timers.is_registered(claim_all):
+        bpy.app.timers.register(claim_all, first_interval=0.0)
 
 
 def register():
@@ -166,3 +205,5 @@ def register():
 def unregister():
     if _on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
         bpy.app.handlers.depsgraph_update_post.remove(_on_depsgraph_update)
+    if bpy.app.timers.is_registered(claim_all):
+        bpy.app.timers.unregister(claim_all)

@@ -10,6 +10,7 @@ import pytest
 from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from blender_addon.bake import BakeJob
+from blender_addon.operators import MANN_OT_bake
 from blender_addon.preferences import EngineSettings, engine_for
 from blender_addon.scene import control_points
 from blender_addon.core import skeleton
@@ -202,3 +203,51 @@ def call_directly(operator_class, context=None, method="execute", event=None, **
     args = (context or bpy.context,) if event is None else (context or bpy.context, event)
     result = getattr(fake, method)(*args)
     return result, reports, fake
+
+
+# --- the modal bake, driven by hand (background Blender has no event loop) ---------------------
+
+class _WindowManager:
+    def __init__(self):
+        self.calls = []
+
+    def event_timer_remove(self, timer):
+        self.calls.append("timer_remove")
+
+    def progress_update(self, value):
+        self.calls.append(("progress", value))
+
+    def progress_end(self):
+        self.calls.append("progress_end")
+
+
+class _Workspace:
+    def __init__(self):
+        self.status = []
+
+    def status_text_set(self, text):
+        self.status.append(text)
+
+
+class ModalContext:
+    """What modal() uses of the context, with the window parts faked (no window headless)."""
+
+    def __init__(self):
+        self.window_manager, self.workspace = _WindowManager(), _Workspace()
+        self.scene, self.preferences = bpy.context.scene, bpy.context.preferences
+        self.active_object, self.view_layer = bpy.context.active_object, bpy.context.view_layer
+
+    def evaluated_depsgraph_get(self):
+        return bpy.context.evaluated_depsgraph_get()
+
+
+class Event:
+    def __init__(self, kind):
+        self.type = kind
+
+
+def modal_bake(context):
+    """The bake operator's own modal code, started as invoke() would, with a stand-in self."""
+    result, reports, op = call_directly(MANN_OT_bake, context, method="_start")
+    assert result is True
+    return op, reports

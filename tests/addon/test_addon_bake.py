@@ -9,7 +9,8 @@ bpy = pytest.importorskip("bpy")
 
 import numpy as np  # noqa: E402
 
-from addon_helpers import (add_wolf, baked_curves, call_directly, current_engine, engine_motion, key_frames,  # noqa: E402
+from addon_helpers import (Event, ModalContext, add_wolf, baked_curves, call_directly, current_engine,  # noqa: E402
+                           engine_motion, key_frames, modal_bake,
                            scene_state, world_heads)
 from blender_addon import bake, operators  # noqa: E402
 from blender_addon.ground import ground_height_function  # noqa: E402
@@ -251,60 +252,14 @@ def test_a_finished_job_bakes_the_same_as_the_operator():
     assert scene_state()["keys"] == keys
 
 
-class _WindowManager:
-    def __init__(self):
-        self.calls = []
-
-    def event_timer_remove(self, timer):
-        self.calls.append("timer_remove")
-
-    def progress_update(self, value):
-        self.calls.append(("progress", value))
-
-    def progress_end(self):
-        self.calls.append("progress_end")
-
-
-class _Workspace:
-    def __init__(self):
-        self.status = []
-
-    def status_text_set(self, text):
-        self.status.append(text)
-
-
-class _Context:
-    """What modal() uses of the context, with the window parts faked (no window headless)."""
-
-    def __init__(self):
-        self.window_manager, self.workspace = _WindowManager(), _Workspace()
-        self.scene, self.preferences = bpy.context.scene, bpy.context.preferences
-        self.active_object, self.view_layer = bpy.context.active_object, bpy.context.view_layer
-
-    def evaluated_depsgraph_get(self):
-        return bpy.context.evaluated_depsgraph_get()
-
-
-class _Event:
-    def __init__(self, kind):
-        self.type = kind
-
-
-def _modal_operator(context):
-    """The bake operator's own modal code, started as invoke() would, with a stand-in self."""
-    result, reports, op = call_directly(operators.MANN_OT_bake, context, method="_start")
-    assert result is True
-    return op, reports
-
-
 def test_esc_in_the_modal_bake_cancels_and_changes_nothing():
     long_wolf()
     before = scene_state()
-    context = _Context()
-    op, reports = _modal_operator(context)
-    assert op.modal(context, _Event("TIMER")) == {"RUNNING_MODAL"}
-    assert op.modal(context, _Event("MOUSEMOVE")) == {"PASS_THROUGH"}
-    assert op.modal(context, _Event("ESC")) == {"CANCELLED"}
+    context = ModalContext()
+    op, reports = modal_bake(context)
+    assert op.modal(context, Event("TIMER")) == {"RUNNING_MODAL"}
+    assert op.modal(context, Event("MOUSEMOVE")) == {"PASS_THROUGH"}
+    assert op.modal(context, Event("ESC")) == {"CANCELLED"}
     assert ("progress", 16) in context.window_manager.calls
     assert context.window_manager.calls[-2:] == ["timer_remove", "progress_end"]
     assert context.workspace.status[-1] is None and "Esc to cancel" in context.workspace.status[0]
@@ -314,11 +269,11 @@ def test_esc_in_the_modal_bake_cancels_and_changes_nothing():
 
 def test_the_modal_bake_runs_to_the_end_on_timer_events():
     wolf = long_wolf()
-    context = _Context()
-    op, reports = _modal_operator(context)
+    context = ModalContext()
+    op, reports = modal_bake(context)
     results = []
     while not results or results[-1] == {"RUNNING_MODAL"}:  # Blender stops calling modal() then
-        results.append(op.modal(context, _Event("TIMER")))
+        results.append(op.modal(context, Event("TIMER")))
         assert len(results) < 50
     assert {"FINISHED"} in results
     done = results.index({"FINISHED"})
@@ -329,13 +284,13 @@ def test_the_modal_bake_runs_to_the_end_on_timer_events():
 
 def test_a_wolf_deleted_during_a_modal_bake_is_reported():
     wolf = long_wolf()
-    context = _Context()
-    op, reports = _modal_operator(context)
-    op.modal(context, _Event("TIMER"))
+    context = ModalContext()
+    op, reports = modal_bake(context)
+    op.modal(context, Event("TIMER"))
     bpy.data.objects.remove(wolf)
     results = []
     while not results or results[-1] == {"RUNNING_MODAL"}:
-        results.append(op.modal(context, _Event("TIMER")))
+        results.append(op.modal(context, Event("TIMER")))
         assert len(results) < 50
     assert results[-1] == {"CANCELLED"}
     assert reports[-1][0] == {"ERROR"} and "deleted" in reports[-1][1]
