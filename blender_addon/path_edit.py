@@ -12,7 +12,7 @@ from __future__ import annotations
 import bpy
 from mathutils import Matrix
 
-from .scene import SceneError, characters, control_points, editing_problem
+from .scene import SceneError, characters, control_points, editing_problem, is_character
 
 POINT_DISPLAY_SIZE = 0.12
 
@@ -194,7 +194,13 @@ def _on_depsgraph_update(scene, depsgraph=None) -> None:
     # Not here and now: this runs inside the operator that made the copy (Shift-D's duplicate,
     # before its move), so the copy's place is not known yet. Operators claim too, before they
     # use a character's points (background Blender runs no timers).
-    if unclaimed(scene) and not bpy.app.timers.is_registered(claim_all):
+    if bpy.app.timers.is_registered(claim_all):
+        return
+    # Only what this update touched (a new copy, a renamed character): dragging in a large scene
+    # must not scan every object on every update.
+    touched = ([u.id.original for u in depsgraph.updates if isinstance(u.id, bpy.types.Object)]
+               if depsgraph is not None else list(scene.objects))
+    if any(is_character(obj) and obj.mann.owner != obj.name for obj in touched):
         bpy.app.timers.register(claim_all, first_interval=0.0)
 
 
