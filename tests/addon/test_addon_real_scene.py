@@ -462,3 +462,53 @@ def test_14_the_bake_keys_only_quaternions_on_the_bones_and_leaves_other_channel
     assert tuple(wolf.pose.bones["Head"].scale) == pytest.approx((1.2, 1.2, 1.2))
     assert all(b.rotation_mode == "QUATERNION" for b in wolf.pose.bones)
     assert {f"mann_contact_{s}" for s in skeleton.CONTACT_SITES} <= set(wolf.keys())
+
+
+# --- every operator in a busy scene -----------------------------------------------------------------
+
+def character_state(wolf) -> dict:
+    """What another character must keep while operators run on a different one."""
+    animation = wolf.animation_data
+    return {"points": [(p.name, tuple(round(v, 6) for v in p.matrix_world.translation),
+                        tuple(p.mann_point.styles), p.mann_point.motion_time) for p in control_points(wolf)],
+            "action": animation.action.name if animation and animation.action else None,
+            "user_action": wolf.mann.user_action.name if wolf.mann.user_action else None,
+            "modes": [b.rotation_mode for b in wolf.pose.bones],
+            "settings": (wolf.mann.cyclic, wolf.mann.time_interval, wolf.mann.frame_start,
+                         wolf.mann.path.name if wolf.mann.path else None)}
+
+
+def test_every_operator_on_a_copy_leaves_the_original_and_a_second_wolf_alone(tmp_path):
+    """A scene as an animator has it: a wolf playing their own action, a second wolf, and a copy
+    of the first made with Shift-D; every operator runs on the copy."""
+    first = add_wolf()
+    walk_cycle(first)
+    second = add_wolf(points=[(6.0, 0.0, 0.0), (6.0, -3.0, 0.0), (8.0, -5.0, 0.0)], cursor=(6.0, 0.0, 0.0))
+    select_only(second)
+    assert bpy.ops.mann.bake() == {"FINISHED"}
+    select_only(first)
+    bpy.ops.object.duplicate_move(TRANSFORM_OT_translate={"value": (0.0, 4.0, 0.0)})
+    copy = bpy.context.active_object
+    played = copy.animation_data.action  # Shift-D copies the action too (Blender's default)
+    others = {w.name: character_state(w) for w in (first, second)}
+    path_file = str(tmp_path / "copy.json")
+
+    calls = [(bpy.ops.mann.add_control_point, {"location": (1.0, 6.0, 0.0)}),
+             (bpy.ops.mann.point_action, {"action": "DOWN", "index": 0}),
+             (bpy.ops.mann.point_action, {"action": "UP", "index": 1}),
+             (bpy.ops.mann.point_action, {"action": "SELECT", "index": 2}),
+             (bpy.ops.mann.point_action, {"action": "REMOVE", "index": 4}),
+             (bpy.ops.mann.snap_to_ground, {}),
+             (bpy.ops.mann.export_path, {"filepath": path_file}),
+             (bpy.ops.mann.import_path, {"filepath": path_file}),
+             (bpy.ops.mann.bake, {}),
+             (bpy.ops.mann.clear_bake, {}),
+             (bpy.ops.mann.bake, {})]
+    for operator, arguments in calls:
+        bpy.context.view_layer.objects.active = copy
+        assert operator(**arguments) == {"FINISHED"}, operator
+        assert {w.name: character_state(w) for w in (first, second)} == others, f"{operator} changed another wolf"
+    assert copy.animation_data.action == copy.mann.baked_action
+    assert copy.mann.user_action == played and played.name.startswith("MyWalkCycle")
+    assert bpy.ops.mann.clear_bake() == {"FINISHED"}
+    assert copy.animation_data.action == played
