@@ -1,14 +1,15 @@
-"""Motion-quality metrics (blender_addon.core.metrics) on constructed motions with known answers."""
+"""Motion-quality metrics (trainer.motion_metrics) on constructed motions with known answers."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from blender_addon.core import axes, ik, metrics, skeleton
+from blender_addon.core import axes, ik, skeleton
 from blender_addon.core.features import NUM_STYLES, STYLE_INDEX
 from blender_addon.core.rollout import Motion
 from blender_addon.core.rotations import make_continuous, quat_from_matrix, yaw_matrix
 from blender_addon.core.timeline import Timeline
+from trainer import motion_metrics
 
 FPS = 60.0
 
@@ -49,17 +50,17 @@ def styles(**weights) -> np.ndarray:
 def test_a_path_followed_exactly_has_no_deviation_and_no_timing_error():
     timeline = curve()
     motion = motion_along(timeline)
-    deviation = metrics.path_deviation(motion, timeline)
+    deviation = motion_metrics.path_deviation(motion, timeline)
     assert deviation.mean < 1e-6 and deviation.max < 1e-4
     assert deviation.mean_same_time < 1e-9
-    for point in metrics.timing(motion, timeline):
+    for point in motion_metrics.timing(motion, timeline):
         assert abs(point.error) <= 1 / FPS + 1e-9 and point.reached and point.stay is None
 
 
 def test_an_offset_path_deviates_by_the_offset():
     timeline = Timeline(np.array([[0.0, 0.0, 0.0], [0.0, -3.0, 0.0], [0.0, -6.0, 0.0]]))
     motion = motion_along(timeline, shift=(0.07, 0.0))
-    deviation = metrics.path_deviation(motion, timeline)
+    deviation = motion_metrics.path_deviation(motion, timeline)
     assert deviation.mean == pytest.approx(0.07, abs=1e-6)
     assert deviation.mean_same_time == pytest.approx(0.07, abs=1e-6)
 
@@ -71,9 +72,9 @@ def test_timing_sees_a_late_character_and_a_hold():
     delayed = Motion(motion.fps, motion.times, motion.root_position, motion.root_rotation,
                      np.concatenate([np.repeat(motion.positions[:1], int(late * FPS), 0), motion.positions])[:motion.frames],
                      motion.rotations, motion.contacts)
-    points = metrics.timing(delayed, timeline)
+    points = motion_metrics.timing(delayed, timeline)
     hold, passing = points[1], points[2]
-    exact = metrics.timing(motion, timeline)
+    exact = motion_metrics.timing(motion, timeline)
     assert hold.hold and hold.stay > 0.8 and not passing.hold
     # Reaching the hold's point 0.3 s later shows as 0.3 s of error; on time, none (the hips come
     # HOLD_RADIUS near before the authored arrival, and so does the authored path).
@@ -91,7 +92,7 @@ def test_a_late_arrival_at_the_end_of_an_open_path_is_timed_as_a_stop():
     # The same, but halting 3 cm short and creeping the last 3 cm over the settling second: its
     # closest approach comes at the very end.
     short = 0.03
-    hips_y = positions[:, metrics.HIPS, 1]
+    hips_y = positions[:, motion_metrics.HIPS, 1]
     offset = np.maximum(0.0, (-4.0 + short) - hips_y)
     offset[-int(settle * FPS):] = np.linspace(short, 0.0, int(settle * FPS))
     creeping = positions + offset[:, None, None] * [0.0, 1.0, 0.0]
@@ -101,7 +102,7 @@ def test_a_late_arrival_at_the_end_of_an_open_path_is_timed_as_a_stop():
         moved = Motion(FPS, times, np.resize(motion.root_position, (frames, 3)),
                        np.resize(motion.root_rotation, (frames, 4)), pose,
                        np.resize(motion.rotations, (frames,) + motion.rotations.shape[1:]), np.ones((frames, 4)))
-        end = metrics.timing(moved, timeline)[-1]
+        end = motion_metrics.timing(moved, timeline)[-1]
         assert end.reached and end.error == pytest.approx(late, abs=1.5 / FPS)
 
 
@@ -111,28 +112,28 @@ def test_a_sliding_paw_gives_the_expected_sliding():
     sites[:, :, 0] = np.arange(frames)[:, None] * 0.5 / FPS  # all three slide along x at 0.5 m/s
     heights = np.array([0.0, 0.0125, 0.03])
     sites[:, :, 2] = heights
-    s = metrics.sliding(sites, FPS, np.broadcast_to(heights, (frames, 3)))
+    s = motion_metrics.sliding(sites, FPS, np.broadcast_to(heights, (frames, 3)))
     np.testing.assert_allclose(s[1:, 0], 0.5)                         # on the ground: the full speed
     np.testing.assert_allclose(s[1:, 1], 0.5 * (2 - np.sqrt(2)))      # half of H up: weight 2 - 2^0.5
     np.testing.assert_allclose(s[1:, 2], 0.0)                         # above H: nothing
     # Vertical motion does not count.
     lifting = np.zeros((frames, 1, 3))
     lifting[:, 0, 2] = np.arange(frames) * 0.001
-    assert np.all(metrics.sliding(lifting, FPS, np.zeros((frames, 1))) == 0)
+    assert np.all(motion_metrics.sliding(lifting, FPS, np.zeros((frames, 1))) == 0)
 
 
 def test_foot_sliding_of_a_gliding_wolf_counts_only_locomotion():
     timeline = Timeline(np.array([[0.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, -2.0, 0.0]]), motion_time=[0.0, 1.0, 0.0])
     motion = motion_along(timeline)
     # Put every paw site on the ground: they glide with the body at the root's speed.
-    motion.positions[:, metrics.PAW_SITES, 2] = 0.0
-    result = metrics.foot_sliding(motion)
-    speed = metrics.root_speed(motion)
+    motion.positions[:, motion_metrics.PAW_SITES, 2] = 0.0
+    result = motion_metrics.foot_sliding(motion)
+    speed = motion_metrics.root_speed(motion)
     assert 0 < result.locomotion.mean() < 1
     np.testing.assert_allclose(result.per_paw, speed[result.locomotion].mean(), rtol=1e-6)
     assert result.total == pytest.approx(4 * speed[result.locomotion].mean(), rel=1e-6)
     # Binned by turning speed: a straight path lands in the lowest bin.
-    binned = metrics.sliding_by_turning(result.summed, metrics.root_turning_speed(motion), result.locomotion)
+    binned = motion_metrics.sliding_by_turning(result.summed, motion_metrics.root_turning_speed(motion), result.locomotion)
     assert binned.counts[0] == result.locomotion.sum() and binned.mean[0] == pytest.approx(result.total, rel=1e-6)
 
 
@@ -144,10 +145,10 @@ def test_turning_speed_of_a_circle():
     times = np.arange(int(np.floor(timeline.duration * FPS + 1e-9)) + 1) / FPS
     middle = (times > 2) & (times < timeline.duration - 2)
     expected = 360.0 / timeline.duration  # one lap, uniform speed away from the ends
-    turning = metrics.authored_turning_speed(timeline, times, FPS)
+    turning = motion_metrics.authored_turning_speed(timeline, times, FPS)
     assert np.median(turning[middle]) == pytest.approx(expected, rel=0.05)
     motion = motion_along(timeline)
-    assert np.median(metrics.root_turning_speed(motion)[middle]) == pytest.approx(expected, rel=0.05)
+    assert np.median(motion_metrics.root_turning_speed(motion)[middle]) == pytest.approx(expected, rel=0.05)
 
 
 def sit_timeline():
@@ -163,8 +164,8 @@ def test_a_sitting_pose_passes_the_sit_check_and_a_standing_one_fails_it():
     assert crouch[0][0, 1] < 0.25
     standing_motion = motion_along(timeline, standing)
     sitting_motion = motion_along(timeline, crouch)
-    stand_checks = metrics.style_checks(standing_motion, timeline, styles=("sit",))
-    sit_checks = metrics.style_checks(sitting_motion, timeline, styles=("sit",))
+    stand_checks = motion_metrics.style_checks(standing_motion, timeline, styles=("sit",))
+    sit_checks = motion_metrics.style_checks(sitting_motion, timeline, styles=("sit",))
     assert len(stand_checks) == len(sit_checks) == 1
     assert sit_checks[0].passed and sit_checks[0].measured == 1.0
     assert not stand_checks[0].passed and stand_checks[0].measured == 0.0
@@ -176,44 +177,44 @@ def test_the_other_style_checks_on_constructed_poses():
     standing_pos, standing_rot = skeleton.standing_pose()
     heights = np.repeat(axes.to_blender(standing_pos)[None], 10, 0)[..., 2]
     moving = np.ones(10, bool)
-    assert metrics.style_measure("stand", heights, moving, FPS) == 0.0
-    assert metrics.style_measure("jump", heights, moving, FPS) == 0.0
-    assert metrics.style_measure("eat", heights, moving, FPS) == 0.0
-    assert metrics.style_measure("hydrate", heights, moving, FPS) == 0.0
-    assert metrics.style_measure("sneak", heights, moving, FPS) == pytest.approx(skeleton.STANDING_HIPS_HEIGHT)
+    assert motion_metrics.style_measure("stand", heights, moving, FPS) == 0.0
+    assert motion_metrics.style_measure("jump", heights, moving, FPS) == 0.0
+    assert motion_metrics.style_measure("eat", heights, moving, FPS) == 0.0
+    assert motion_metrics.style_measure("hydrate", heights, moving, FPS) == 0.0
+    assert motion_metrics.style_measure("sneak", heights, moving, FPS) == pytest.approx(skeleton.STANDING_HIPS_HEIGHT)
     flying = heights + 0.2
-    assert metrics.style_measure("jump", flying, moving, FPS) == pytest.approx(10 / FPS)
+    assert motion_metrics.style_measure("jump", flying, moving, FPS) == pytest.approx(10 / FPS)
     raised = heights.copy()
-    raised[:, metrics.HIND_SITES[0]] = 0.3
-    assert metrics.style_measure("hydrate", raised, moving, FPS) == 1.0
+    raised[:, motion_metrics.HIND_SITES[0]] = 0.3
+    assert motion_metrics.style_measure("hydrate", raised, moving, FPS) == 1.0
     lowered = heights.copy()
-    lowered[:, metrics.HEAD_SITE] = 0.05
-    assert metrics.style_measure("eat", lowered, moving, FPS) == 1.0
+    lowered[:, motion_metrics.HEAD_SITE] = 0.05
+    assert motion_metrics.style_measure("eat", lowered, moving, FPS) == 1.0
     begging = heights.copy()
-    begging[:, metrics.FRONT_SITES] = 0.4
-    assert metrics.style_measure("stand", begging, moving, FPS) == 1.0
+    begging[:, motion_metrics.FRONT_SITES] = 0.4
+    assert motion_metrics.style_measure("stand", begging, moving, FPS) == 1.0
 
 
 def test_jitter_and_bone_lengths():
     timeline = Timeline(np.array([[0.0, 0.0, 0.0], [0.0, -3.0, 0.0]]))
     motion = motion_along(timeline)
-    assert metrics.bone_length_error(motion.positions) < 1e-9
+    assert motion_metrics.bone_length_error(motion.positions) < 1e-9
     # Uniform motion has no acceleration; a shaking joint has.
     uniform = np.cumsum(np.ones((30, 27, 3)) * 0.01, axis=0)
-    assert metrics.jitter(uniform, FPS) == pytest.approx(0.0, abs=1e-9)
+    assert motion_metrics.jitter(uniform, FPS) == pytest.approx(0.0, abs=1e-9)
     shaky = uniform.copy()
     shaky[::2, 5, 2] += 0.001
-    assert metrics.jitter(shaky, FPS) == pytest.approx((0.002 * FPS * FPS) ** 2 / 27, rel=1e-6)
+    assert motion_metrics.jitter(shaky, FPS) == pytest.approx((0.002 * FPS * FPS) ** 2 / 27, rel=1e-6)
     stretched = motion.positions.copy()
     site, head = skeleton.BONE_INDEX["HeadSite"], skeleton.BONE_INDEX["Head"]
     stretched[:, site] += 0.01 * (stretched[:, site] - stretched[:, head]) / np.linalg.norm(
         stretched[:, site] - stretched[:, head], axis=-1, keepdims=True)
-    assert metrics.bone_length_error(stretched) == pytest.approx(0.01)
+    assert motion_metrics.bone_length_error(stretched) == pytest.approx(0.01)
 
 
 def test_heights_use_the_ground_function():
     points = np.array([[[0.0, 0.0, 0.5], [1.0, 0.0, 0.5]]])
     root = np.array([[0.0, 0.0, 0.1]])
-    np.testing.assert_allclose(metrics.heights_above_ground(points, root), [[0.4, 0.4]])
+    np.testing.assert_allclose(motion_metrics.heights_above_ground(points, root), [[0.4, 0.4]])
     ground = lambda x, y: np.where(np.asarray(x) > 0.5, 0.3, np.nan)  # noqa: E731
-    np.testing.assert_allclose(metrics.heights_above_ground(points, root, ground), [[0.4, 0.2]])
+    np.testing.assert_allclose(motion_metrics.heights_above_ground(points, root, ground), [[0.4, 0.2]])

@@ -7,12 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from blender_addon.core import axes, ik, metrics, postprocess, skeleton
+from blender_addon.core import axes, ik, postprocess, skeleton
 from blender_addon.core.engine import load_engine
 from blender_addon.core.mann_model import write_stand_in_model
 from blender_addon.core.model_files import _stand_in_statistics
 from blender_addon.core.rollout import synthesize
 from blender_addon.core.timeline import Timeline
+from trainer import motion_metrics
 
 FPS = 60.0
 SITES = skeleton.CONTACT_INDICES
@@ -35,7 +36,7 @@ def gliding(frames: int, speed: float, start=(0.0, 0.0, 0.0)):
 
 
 def assert_rigid(positions, rotations):
-    assert metrics.bone_length_error(axes.to_blender(positions)) < 1e-9
+    assert motion_metrics.bone_length_error(axes.to_blender(positions)) < 1e-9
     fk, _ = skeleton.forward_kinematics(positions[:, 0], skeleton.local_from_world(rotations))
     assert np.abs(fk - positions).max() < 1e-9
 
@@ -122,7 +123,7 @@ def test_a_landing_paw_comes_down_onto_its_lock_instead_of_skidding_in():
     assert len(locked) > 10 and np.ptp(paw[locked], axis=0).max() < 1e-6
 
     def slide(p):  # (Blender's horizontal is x, y) heights above the paw's resting height (1.5 cm)
-        return metrics.sliding(axes.to_blender(p)[:, None], FPS, (p[:, None, 1] - start[1])).sum()
+        return motion_metrics.sliding(axes.to_blender(p)[:, None], FPS, (p[:, None, 1] - start[1])).sum()
     assert slide(paw) < 0.5 * slide(before)
 
 
@@ -137,7 +138,7 @@ def test_a_paw_skidding_on_the_ground_is_locked_whatever_the_predicted_contact()
 
     def slide(p):
         sites = axes.to_blender(p[:, SITES])
-        return metrics.sliding(sites, FPS, p[:, SITES, 1] - root[:, None, 1]).sum(axis=1).mean()
+        return motion_metrics.sliding(sites, FPS, p[:, SITES, 1] - root[:, None, 1]).sum(axis=1).mean()
     assert slide(done.positions) < 0.3 * slide(positions)
     lifted = positions.copy()
     lifted[:, :, 1] += 0.05  # the same glide 5 cm higher is a swing, not a skid
@@ -227,7 +228,7 @@ def test_post_processing_never_feeds_back_into_the_network(walking_stand_in):
 def test_post_processed_motion_is_rigid_at_any_frame_rate(walking_stand_in, fps):
     timeline = Timeline(np.array([[0.0, 0.0, 0.0], [0.0, -2.0, 0.0], [1.5, -3.5, 0.4]]))
     m, = synthesize(walking_stand_in, [timeline], fps=fps, ground_height=lambda x, y: 0.1 * np.asarray(x))
-    assert metrics.bone_length_error(m.positions) < 1e-6
+    assert motion_metrics.bone_length_error(m.positions) < 1e-6
     from blender_addon.core.rotations import matrix_from_quat
     offsets = axes.to_blender(skeleton.OFFSETS)
     rot = matrix_from_quat(m.rotations)

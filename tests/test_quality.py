@@ -1,4 +1,4 @@
-"""The evaluation suite and report (blender_addon.core.evaluation, `python -m blender_addon.core evaluate`).
+"""The motion-quality suite and report (trainer.quality, `python -m trainer quality`).
 
 The machinery runs on a small STAND-IN model; the quality checks (DESIGN.md "Quality") run on
 the bundled model, slow, and skip when it is not there. A check the bundled model is known to
@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from blender_addon.core import evaluation
 from blender_addon.core.engine import load_engine
 from blender_addon.core.model_files import BUNDLED_MODEL
+from trainer import quality
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,29 +28,29 @@ KNOWN_MISSES: dict[str, str] = {}
 
 
 def test_the_suite_covers_the_issue():
-    names = {c.name for c in evaluation.suite()}
+    names = {c.name for c in quality.suite()}
     assert {"circle", "s_curve", "corners", "stop_and_sit", "lie_and_get_up", "figure_eight_walk",
             "figure_eight_canter", "hill"} <= names
-    styles = {c.style for c in evaluation.suite() if c.style}
+    styles = {c.style for c in quality.suite() if c.style}
     assert styles == {"sit", "lie", "stand", "jump", "eat", "hydrate", "sneak"}
-    for case in evaluation.suite():
+    for case in quality.suite():
         assert 3.0 <= case.timeline.duration <= 20.0, case.name
-    hill = next(c for c in evaluation.suite() if c.name == "hill")
+    hill = next(c for c in quality.suite() if c.name == "hill")
     # Its control points lie on the terrain it is evaluated on.
     points = hill.timeline.positions
     np.testing.assert_allclose(points[:, 2], hill.ground_height(points[:, 0], points[:, 1]))
-    long = evaluation.random_path(600.0)
+    long = quality.random_path(600.0)
     assert long.duration >= 600.0
 
 
 def test_the_suite_runs_and_writes_a_report(stand_in_model, tmp_path):
     pytest.importorskip("matplotlib")
-    results = evaluation.run_suite(load_engine(stand_in_model), quick=True, mocap=None)
-    assert [c.id for c in results.checks] == evaluation.check_ids(quick=True)
+    results = quality.run_suite(load_engine(stand_in_model), quick=True, mocap=None)
+    assert [c.id for c in results.checks] == quality.check_ids(quick=True)
     assert results.stand_in and results.grid.shape == (2, 2) and np.all(np.isfinite(results.grid))
     for r in results.cases:
         assert r.bone_error < 1e-6, r.case.name
-    index = evaluation.write_report(results, tmp_path / "report")
+    index = quality.write_report(results, tmp_path / "report")
     text = index.read_text()
     for check in results.checks:
         assert f"`{check.id}`" in text
@@ -59,23 +59,23 @@ def test_the_suite_runs_and_writes_a_report(stand_in_model, tmp_path):
         assert (tmp_path / "report" / png).stat().st_size > 1000, png
         assert f"]({png})" in text
     data = json.loads((tmp_path / "report" / "results.json").read_text())
-    assert [c["id"] for c in data["checks"]] == evaluation.check_ids(quick=True)
-    assert set(data["cases"]) == {c.name for c in evaluation.suite()}
+    assert [c["id"] for c in data["checks"]] == quality.check_ids(quick=True)
+    assert set(data["cases"]) == {c.name for c in quality.suite()}
 
 
 def test_checks_state_the_margin():
-    upper = evaluation.Check("x", "under 9 cm", 0.07, 0.09, "m", True)
-    lower = evaluation.Check("y", "at least 0.6", 0.5, 0.6, "", False)
+    upper = quality.Check("x", "under 9 cm", 0.07, 0.09, "m", True)
+    lower = quality.Check("y", "at least 0.6", 0.5, 0.6, "", False)
     assert upper.passed and upper.margin == pytest.approx(0.02)
     assert not lower.passed and lower.margin == pytest.approx(-0.1)
-    assert evaluation._margin(upper) == "2.0 cm inside" and evaluation._margin(lower) == "0.10 outside"
+    assert quality._margin(upper) == "2.0 cm inside" and quality._margin(lower) == "0.10 outside"
 
 
-def test_evaluate_without_matplotlib_says_so_in_one_sentence(tmp_path):
+def test_quality_without_matplotlib_says_so_in_one_sentence(tmp_path):
     fake = tmp_path / "site" / "matplotlib"
     fake.mkdir(parents=True)
     (fake / "__init__.py").write_text("raise ImportError('no matplotlib here')\n")
-    result = subprocess.run([sys.executable, "-m", "blender_addon.core", "evaluate", "--out", str(tmp_path / "r")],
+    result = subprocess.run([sys.executable, "-m", "trainer", "quality", "--out", str(tmp_path / "r")],
                             cwd=ROOT, capture_output=True, text=True, timeout=120,
                             env={"PYTHONPATH": f"{tmp_path / 'site'}:{ROOT}", "PATH": "/usr/bin:/bin"})
     assert result.returncode == 2, result.stderr
@@ -86,16 +86,16 @@ def test_evaluate_without_matplotlib_says_so_in_one_sentence(tmp_path):
 
 @pytest.mark.slow
 def test_the_mocap_reference(tmp_path):
-    directory = evaluation.mocap_directory()
+    directory = quality.mocap_directory()
     if not directory.is_dir():
-        pytest.skip(f"the MANN dog mocap is not at {directory} (set {evaluation.MOCAP_DIR_ENV})")
-    reference = evaluation.mocap_reference(directory, cache_dir=tmp_path)
+        pytest.skip(f"the MANN dog mocap is not at {directory} (set {quality.MOCAP_DIR_ENV})")
+    reference = quality.mocap_reference(directory, cache_dir=tmp_path)
     # shared/data/README.md: "about 0.15 m/s over frames where the root moves faster than 0.3 m/s".
     assert 0.1 < reference["foot_sliding"] < 0.25
     assert reference["jitter"] > 0 and reference["locomotion_frames"] > 10_000
     # Only scalars, cached outside the repository, and read back the second time.
     cached = list(tmp_path.glob("mocap_reference_*.json"))
-    assert len(cached) == 1 and evaluation.mocap_reference(directory, cache_dir=tmp_path) == reference
+    assert len(cached) == 1 and quality.mocap_reference(directory, cache_dir=tmp_path) == reference
 
 
 # --- quality with the bundled model (DESIGN.md "Quality") --------------------------------------
@@ -105,12 +105,12 @@ def bundled_results():
     if not BUNDLED_MODEL.exists():
         pytest.skip(f"no bundled model at {BUNDLED_MODEL.relative_to(ROOT)}: the quality checks need the trained wolf")
     engine = load_engine(BUNDLED_MODEL)
-    return evaluation.run_suite(engine, quick=False)
+    return quality.run_suite(engine, quick=False)
 
 
 def _quality_params():
     params = []
-    for check_id in evaluation.check_ids(quick=False):
+    for check_id in quality.check_ids(quick=False):
         marks = [pytest.mark.xfail(strict=True, reason=KNOWN_MISSES[check_id])] if check_id in KNOWN_MISSES else []
         params.append(pytest.param(check_id, marks=marks, id=check_id))
     return params
@@ -120,5 +120,5 @@ def _quality_params():
 @pytest.mark.parametrize("check_id", _quality_params())
 def test_the_bundled_model_meets_design_quality(bundled_results, check_id):
     check = bundled_results.check(check_id)
-    assert check.passed, (f"{check.id}: {check.target}: measured {evaluation._fmt(check.measured, check.unit)}, "
-                          f"{evaluation._margin(check)} ({check.detail})")
+    assert check.passed, (f"{check.id}: {check.target}: measured {quality._fmt(check.measured, check.unit)}, "
+                          f"{quality._margin(check)} ({check.detail})")

@@ -10,12 +10,12 @@ from blender_addon.core import axes, skeleton
 from blender_addon.core.control_signal import POS, VEL, AuthoredSignal, normalise_styles, style_gate
 from blender_addon.core.engine import load_engine
 from blender_addon.core.errors import ModelError
-from blender_addon.core.evaluation import stability_run
 from blender_addon.core.mann_model import write_stand_in_model
 from blender_addon.core.model_files import _stand_in_statistics
 from blender_addon.core.rollout import contact_smoothstep, synthesize
 from blender_addon.core.rotations import matrix_from_quat
 from blender_addon.core.timeline import Timeline
+from trainer.quality import stability_run
 
 
 @pytest.fixture(scope="module")

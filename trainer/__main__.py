@@ -1,4 +1,4 @@
-"""`python -m trainer labels|prepare|train|export|evaluate|reproduce ...`.
+"""`python -m trainer labels|prepare|train|export|evaluate|quality|reproduce ...`.
 
 Bad input ends with one sentence on stderr and exit status 2, never a traceback.
 """
@@ -11,7 +11,14 @@ import sys
 import time
 from pathlib import Path
 
-from blender_addon.core.errors import run_command
+# The quality suite runs the engine the way the core command line does, with one BLAS thread
+# (blender_addon/core/__main__.py says why); training keeps numpy's default. Set before numpy loads.
+if sys.argv[1:2] == ["quality"]:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from blender_addon.core.engine import BACKENDS, WEIGHTS  # noqa: E402
+from blender_addon.core.errors import run_command  # noqa: E402
+from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
 
 TRAINED_ON = ("the MANN dog motion-capture data (Zhang, Starke, Komura, Saito, SIGGRAPH 2018; University of "
               "Edinburgh): real clips with automatic style labels, IK-synthesised sneak/eat/hydrate, mirrored")
@@ -22,6 +29,13 @@ DEFAULT_MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" /
 
 def default_bvh_dir() -> str:
     return os.environ.get("MANN_MOCAP_DIR", str(DEFAULT_MOCAP))
+
+
+def _threads(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {text}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -63,6 +77,19 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--labels", default="data/labels", help="folder of per-clip label files")
     ev.add_argument("--synthetic", action="store_true",
                     help="also score the IK styles (sneak, eat, hydrate) and mirror images, as in training")
+
+    qual = sub.add_parser("quality", help="run the motion-quality suite against DESIGN.md's targets and write a "
+                                          "report with plots (needs matplotlib)")
+    qual.add_argument("--out", default="out/report", help="report folder (default out/report)")
+    qual.add_argument("--quick", action="store_true",
+                      help="a 2 x 2 control x correction grid and no 10-minute stability run")
+    qual.add_argument("--strict", action="store_true", help="exit with status 1 when a check fails")
+    qual.add_argument("--model", help="model .onnx (default: the bundled model)")
+    qual.add_argument("--threads", type=_threads, default=1, help="inference threads (default 1)")
+    qual.add_argument("--engine", choices=BACKENDS, default="auto",
+                      help="inference engine (default: onnxruntime when installed, else numpy)")
+    qual.add_argument("--weights", choices=WEIGHTS, default=DEFAULT_WEIGHTS,
+                      help=f"expert weights as 4-bit blocks (int4) or as the file stores them (default {DEFAULT_WEIGHTS})")
 
     rep = sub.add_parser("reproduce", help="prepare, train, export and evaluate the shipped model in one go")
     rep.add_argument("--bvh", default=None, help="folder of BVH clips (default: $MANN_MOCAP_DIR)")
@@ -117,6 +144,27 @@ def _evaluate(args, extra) -> None:
     print(f"{o['frames']} frames: model nMSE {o['model_nmse']:.4f}, baseline {o['baseline_nmse']:.4f} -> {args.json}")
 
 
+def _quality(args, extra) -> None:
+    from blender_addon.core.model_files import open_model
+    from .quality import MATPLOTLIB_MISSING, QualityError, run_suite, write_report
+    try:
+        import matplotlib  # noqa: F401  (checked first: the report needs it, the suite takes a while)
+    except ImportError:
+        raise QualityError(MATPLOTLIB_MISSING) from None
+    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine, weights=args.weights)
+    if notice:
+        print(f"note: {notice}")
+    results = run_suite(engine, quick=args.quick, progress=lambda text: print(text, flush=True))
+    index = write_report(results, args.out)
+    for check in results.checks:
+        print(f"{'PASS' if check.passed else 'FAIL'}  {check.id}: {check.measured:.4g} {check.unit} "
+              f"({'<=' if check.upper else '>='} {check.threshold:.4g})")
+    failed = sum(not c.passed for c in results.checks)
+    print(f"{len(results.checks) - failed} of {len(results.checks)} checks pass; report: {index}")
+    if args.strict and failed:
+        raise SystemExit(1)
+
+
 def _reproduce(args, extra) -> None:
     from .bvh import list_bvh
     from .dataset import build_dataset
@@ -135,7 +183,7 @@ def main(argv=None) -> int:
     if extra and args.command not in ("train", "reproduce"):
         _parser().error(f"unrecognised arguments: {' '.join(extra)}")
     return run_command({"labels": _labels, "prepare": _prepare, "train": _train, "export": _export,
-                        "evaluate": _evaluate, "reproduce": _reproduce}[args.command], args, extra)
+                        "evaluate": _evaluate, "quality": _quality, "reproduce": _reproduce}[args.command], args, extra)
 
 
 if __name__ == "__main__":

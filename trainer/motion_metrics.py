@@ -1,7 +1,7 @@
 """Motion-quality metrics on a rollout's `Motion` (Blender coordinates: metres, Z up).
 
 Each function takes plain arrays or a Motion and its authored `Timeline` and returns numbers,
-so the evaluation suite, the tests and anyone else measure the same thing:
+so the quality suite (trainer.quality), the tests and anyone else measure the same thing:
 
 - `path_deviation`: the hips' ground projection against the authored path (nearest point of the
   densely sampled path, and the authored position at the same time);
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import skeleton
-from .features import STYLE_INDEX
-from .rotations import matrix_from_quat
+from blender_addon.core import skeleton
+from blender_addon.core.features import STYLE_INDEX
+from blender_addon.core.rotations import matrix_from_quat
 
 SLIDING_HEIGHT = 0.025    # m: the thesis's H; a paw this high or higher does not slide
 LOCOMOTION_SPEED = 0.3    # m/s: frames where the root moves faster count as locomotion

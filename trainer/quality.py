@@ -1,14 +1,14 @@
-"""The evaluation suite: fixed authored paths, rolled out and measured against DESIGN.md "Quality".
+"""The motion-quality suite: fixed authored paths, rolled out and measured against DESIGN.md "Quality".
 
 `run_suite(engine)` rolls every case out once with the default settings (the network's frames
 are the same with and without post-processing, so the rollout runs once and `postprocess` is
-applied to it afterwards), measures it with `metrics`, sweeps control tau x correction rho on
+applied to it afterwards), measures it with `motion_metrics`, sweeps control tau x correction rho on
 two paths (thesis Fig. 5.1) and, unless `quick`, rolls a 10-minute random path for stability.
 `write_report(results, out)` writes `index.md`, `results.json` and PNG plots (matplotlib, a
-train/dev dependency, imported only there). `python -m blender_addon.core evaluate` does both.
+train dependency, imported only there). `python -m trainer quality` does both.
 
 Every DESIGN target becomes a `Check` with the measured figure, pass/fail and the margin; the
-slow tests (tests/test_evaluation.py) assert them with the bundled model.
+slow tests (tests/test_quality.py) assert them with the bundled model.
 """
 from __future__ import annotations
 
@@ -23,20 +23,23 @@ from pathlib import Path
 
 import numpy as np
 
-from . import metrics, skeleton
-from .control_signal import DEFAULT_CONTROL, DEFAULT_CORRECTION
-from .errors import MannError, ModelError
-from .features import FPS, NUM_STYLES, STYLE_INDEX
-from .postprocess import post_process_motion
-from .rollout import synthesize
-from .timeline import Timeline
+from blender_addon.core import axes, skeleton
+from blender_addon.core.control_signal import DEFAULT_CONTROL, DEFAULT_CORRECTION
+from blender_addon.core.errors import MannError, ModelError
+from blender_addon.core.features import FPS, NUM_STYLES, STYLE_INDEX
+from blender_addon.core.postprocess import post_process_motion
+from blender_addon.core.rollout import synthesize
+from blender_addon.core.rotations import matrix_from_quat
+from blender_addon.core.timeline import Timeline
+
+from . import bvh, labels, motion_metrics
+from .clip import root_trajectory
 
 # DESIGN.md "Quality" targets.
 PATH_DEVIATION_TARGET = 0.09   # m, mean on curved paths (the thesis's figure) ...
 PATH_DEVIATION_AIM = 0.05      # ... aiming for this
 TIMING_TARGET = 0.5            # s at every control point
 MOCAP_SLIDING = 0.15           # m/s: the mocap's own level (DESIGN.md, shared/data/README.md): the target
-THESIS_NETWORK_MS = 2.0
 GRID_VALUES = (0.2, 0.4, 0.6, 0.8)   # tau and rho (4 x 4, thesis Fig. 5.1), 0.6 the default
 QUICK_GRID_VALUES = (0.4, 0.6)
 GRID_CASES = ("s_curve", "circle")
@@ -45,13 +48,13 @@ STABILITY_MAX_DEVIATION = 1.5  # m: farther from the path than this, the long ro
 QUICK_STABILITY_SECONDS = 0.0
 SETTLE = TIMING_TARGET + 0.5  # s rolled out past each path's end, so a late arrival at its last point is seen
 MOCAP_DIR_ENV = "MANN_MOCAP_DIR"
-DEFAULT_MOCAP_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mann_dog_mocap"
-MATPLOTLIB_MISSING = ("The evaluate command draws its plots with matplotlib, which is not installed: "
+DEFAULT_MOCAP_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mann_dog_mocap"
+MATPLOTLIB_MISSING = ("The quality command draws its plots with matplotlib, which is not installed: "
                       "pip install matplotlib (it comes with the project's [train] extra).")
 
 
-class EvaluationError(MannError):
-    """The evaluation cannot run as asked."""
+class QualityError(MannError):
+    """The quality suite cannot run as asked."""
 
 
 # --- the suite ---------------------------------------------------------------------------------
@@ -194,10 +197,10 @@ class CaseResult:
     case: Case
     raw: object                     # Motion without post-processing
     processed: object               # Motion with post-processing (the default)
-    deviation: metrics.PathDeviation
+    deviation: motion_metrics.PathDeviation
     timing: list
-    sliding_raw: metrics.FootSliding
-    sliding: metrics.FootSliding
+    sliding_raw: motion_metrics.FootSliding
+    sliding: motion_metrics.FootSliding
     turning: np.ndarray             # (F,) the root's turning speed, deg/s
     styles: list
     jitter_raw: float
@@ -245,23 +248,23 @@ def check_ids(quick: bool = False) -> list[str]:
 
 
 def _penetration(motion, ground_height) -> float:
-    sites = motion.positions[:, metrics.PAW_SITES]
-    h = metrics.heights_above_ground(sites, motion.root_position, ground_height)
+    sites = motion.positions[:, motion_metrics.PAW_SITES]
+    h = motion_metrics.heights_above_ground(sites, motion.root_position, ground_height)
     return float(np.maximum(-h, 0.0).mean())
 
 
 def measure_case(case: Case, raw) -> CaseResult:
     processed = post_process_motion(raw, case.ground_height)
-    sliding_raw = metrics.foot_sliding(raw, case.ground_height)
-    sliding = metrics.foot_sliding(processed, case.ground_height)
+    sliding_raw = motion_metrics.foot_sliding(raw, case.ground_height)
+    sliding = motion_metrics.foot_sliding(processed, case.ground_height)
     return CaseResult(case=case, raw=raw, processed=processed,
-                      deviation=metrics.path_deviation(processed, case.timeline),
-                      timing=metrics.timing(processed, case.timeline), sliding_raw=sliding_raw, sliding=sliding,
-                      turning=metrics.root_turning_speed(processed),
-                      styles=metrics.style_checks(processed, case.timeline, case.ground_height,
+                      deviation=motion_metrics.path_deviation(processed, case.timeline),
+                      timing=motion_metrics.timing(processed, case.timeline), sliding_raw=sliding_raw, sliding=sliding,
+                      turning=motion_metrics.root_turning_speed(processed),
+                      styles=motion_metrics.style_checks(processed, case.timeline, case.ground_height,
                                                   styles=(case.style,)) if case.style else [],
-                      jitter_raw=metrics.jitter(raw.positions, raw.fps), jitter=metrics.jitter(processed.positions, processed.fps),
-                      bone_error=metrics.bone_length_error(processed.positions),
+                      jitter_raw=motion_metrics.jitter(raw.positions, raw.fps), jitter=motion_metrics.jitter(processed.positions, processed.fps),
+                      bone_error=motion_metrics.bone_length_error(processed.positions),
                       penetration_raw=_penetration(raw, case.ground_height),
                       penetration=_penetration(processed, case.ground_height))
 
@@ -289,7 +292,7 @@ def run_suite(engine, quick: bool = False, mocap: dict | None | str = "auto", pr
         for j, rho in enumerate(values):
             motions = synthesize(engine, [c.timeline for c in grid_cases], fps=FPS, control=tau, correction=rho,
                                  post_process=False)
-            grid[i, j] = np.mean([metrics.path_deviation(m, c.timeline).mean for c, m in zip(grid_cases, motions)])
+            grid[i, j] = np.mean([motion_metrics.path_deviation(m, c.timeline).mean for c, m in zip(grid_cases, motions)])
     seconds["tau x rho grid"] = time.perf_counter() - start
 
     stability = None
@@ -318,11 +321,11 @@ def stability_run(engine, seconds: float = STABILITY_SECONDS) -> dict:
         motion = None
     if motion is None or not (np.all(np.isfinite(motion.positions)) and np.all(np.isfinite(motion.rotations))):
         return {"seconds": timeline.duration, "finite": False, "plausible": False}
-    heights = metrics.heights_above_ground(motion.positions, motion.root_position)
+    heights = motion_metrics.heights_above_ground(motion.positions, motion.root_position)
     hips_to_root = np.linalg.norm(motion.positions[:, 0, :2] - motion.root_position[:, :2], axis=-1)
-    deviation = metrics.path_deviation(motion, timeline, samples_per_second=20)
+    deviation = motion_metrics.path_deviation(motion, timeline, samples_per_second=20)
     figures = {"seconds": float(timeline.duration), "finite": True,
-               "bone_error_m": metrics.bone_length_error(motion.positions),
+               "bone_error_m": motion_metrics.bone_length_error(motion.positions),
                "max_hips_to_root_m": float(hips_to_root.max()),
                "min_joint_height_m": float(heights.min()), "max_joint_height_m": float(heights.max()),
                "max_path_deviation_m": deviation.max, "mean_path_deviation_m": deviation.mean,
@@ -349,8 +352,8 @@ def _checks(results: list[CaseResult], mocap: dict | None, stability: dict | Non
         holds = [p for p in r.timing if p.hold]
         if holds:
             least = min(holds, key=lambda p: p.stay)
-            checks.append(Check(f"hold:{name}", f"the hips stay within {metrics.STAY_RADIUS * 100:.0f} cm of a hold's "
-                                f"point for {metrics.STAY_SHARE:.0%} of it", least.stay, metrics.STAY_SHARE, "", False,
+            checks.append(Check(f"hold:{name}", f"the hips stay within {motion_metrics.STAY_RADIUS * 100:.0f} cm of a hold's "
+                                f"point for {motion_metrics.STAY_SHARE:.0%} of it", least.stay, motion_metrics.STAY_SHARE, "", False,
                                 f"point {least.index + 1}"))
         for s in r.styles:
             checks.append(Check(f"style:{name}", f"{s.style}: {s.criterion} "
@@ -383,23 +386,17 @@ def mocap_directory() -> Path:
 
 def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str | os.PathLike | None = None) -> dict | None:
     """The real mocap's foot sliding (summed over the paws, locomotion frames), jitter and sliding
-    by turning speed, computed once from the BVH files (needs the trainer package) and cached as
-    a few scalars in the temp folder (never in the repository). None when the files are absent."""
+    by turning speed, computed once from the BVH files and cached as a
+    few scalars in the temp folder (never in the repository). None when the files are absent."""
     directory = Path(directory) if directory else mocap_directory()
     files = sorted(directory.glob("*.bvh")) if directory.is_dir() else []
     if not files:
         return None
     key = hashlib.sha1(json.dumps([[f.name, f.stat().st_size, int(f.stat().st_mtime)] for f in files]
-                                  + [metrics.TURN_BINS[:-1], metrics.SLIDING_HEIGHT, 2]).encode()).hexdigest()[:16]
+                                  + [motion_metrics.TURN_BINS[:-1], motion_metrics.SLIDING_HEIGHT, 2]).encode()).hexdigest()[:16]
     cache = Path(cache_dir or Path(tempfile.gettempdir()) / "mann_authoring") / f"mocap_reference_{key}.json"
     if cache.exists():
         return json.loads(cache.read_text())
-    try:
-        from trainer import bvh, labels
-        from trainer.clip import root_trajectory
-    except ImportError:
-        return None
-    from . import axes
     frames = sliding_sum = jitter_sum = jitter_frames = 0.0
     parts = []
     for f in files:
@@ -410,18 +407,18 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
         root_b, facing_b = axes.ground_to_blender(root), axes.ground_to_blender(facing)
         speed = np.linalg.norm(np.diff(root_b, axis=0), axis=-1) * FPS
         speed = np.concatenate([speed[:1], speed])
-        sites = positions[:, metrics.PAW_SITES]
-        summed = metrics.sliding(sites, FPS, sites[..., 2]).sum(axis=1)
-        moving = speed > metrics.LOCOMOTION_SPEED
+        sites = positions[:, motion_metrics.PAW_SITES]
+        summed = motion_metrics.sliding(sites, FPS, sites[..., 2]).sum(axis=1)
+        moving = speed > motion_metrics.LOCOMOTION_SPEED
         frames += moving.sum()
         sliding_sum += summed[moving].sum()
         a = np.diff(positions, 2, axis=0) * FPS * FPS
         energy = np.sum(a * a, axis=-1).mean(axis=-1)
         jitter_sum += energy.sum()
         jitter_frames += len(energy)
-        turning = metrics._turning(metrics._smooth(facing_b, metrics.TURN_SMOOTHING * FPS), FPS)
-        parts.append(metrics.sliding_by_turning(summed, turning, moving))
-    binned = metrics.merge_bins(parts)
+        turning = motion_metrics._turning(motion_metrics._smooth(facing_b, motion_metrics.TURN_SMOOTHING * FPS), FPS)
+        parts.append(motion_metrics.sliding_by_turning(summed, turning, moving))
+    binned = motion_metrics.merge_bins(parts)
     reference = {"clips": len(files), "locomotion_frames": int(frames),
                  "foot_sliding": float(sliding_sum / max(frames, 1)), "jitter": float(jitter_sum / max(jitter_frames, 1)),
                  "turn_bins": [float(e) for e in binned.edges[:-1]],
@@ -473,13 +470,13 @@ def results_json(results: Results) -> dict:
             "mocap": results.mocap, "stability": results.stability, "seconds": results.seconds}
 
 
-def _suite_sliding(results: Results, processed: bool) -> metrics.BinnedSliding:
+def _suite_sliding(results: Results, processed: bool) -> motion_metrics.BinnedSliding:
     parts = []
     for r in results.cases:
         if r.case.flat:
             s = r.sliding if processed else r.sliding_raw
-            parts.append(metrics.sliding_by_turning(s.summed, r.turning, s.locomotion))
-    return metrics.merge_bins(parts)
+            parts.append(motion_metrics.sliding_by_turning(s.summed, r.turning, s.locomotion))
+    return motion_metrics.merge_bins(parts)
 
 
 def _closing_notes(results: Results) -> list[str]:
@@ -514,7 +511,7 @@ def write_report(results: Results, out: str | os.PathLike) -> Path:
     try:
         import matplotlib
     except ImportError:
-        raise EvaluationError(MATPLOTLIB_MISSING) from None
+        raise QualityError(MATPLOTLIB_MISSING) from None
     matplotlib.use("Agg")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -534,7 +531,7 @@ def _markdown(results: Results, plots: dict) -> str:
     lines = [f"# Motion-quality report: {results.model}", "",
              f"Model `{results.model}`{' (STAND-IN, random weights)' if results.stand_in else ''}; default settings "
              f"(control tau {DEFAULT_CONTROL}, correction rho {DEFAULT_CORRECTION}, post-processing on); "
-             f"{'quick run' if results.quick else 'full run'}; produced by `python -m blender_addon.core evaluate`. "
+             f"{'quick run' if results.quick else 'full run'}; produced by `python -m trainer quality`. "
              f"**{passed} of {len(results.checks)} checks pass.**", "",
              "## DESIGN.md targets", "", "| check | target | measured | result | margin | detail |",
              "|---|---|---|---|---|---|"]
@@ -669,7 +666,7 @@ def _plot_paths(results: Results, path: Path) -> Path:
     rows = int(np.ceil(n / cols))
     fig, axs = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows))
     for ax, r in zip(axs.ravel(), results.cases):
-        _, dense = metrics.authored_path(r.case.timeline, 60)
+        _, dense = motion_metrics.authored_path(r.case.timeline, 60)
         ax.plot(dense[:, 0], dense[:, 1], color="#999999", lw=2.5, label="authored")
         ax.plot(*r.case.timeline.positions[:, :2].T, "o", color="#666666", ms=3)
         hips = r.processed.positions[:, 0, :2]
@@ -686,8 +683,7 @@ def _plot_paths(results: Results, path: Path) -> Path:
 
 def _side_view(motion, frame: int) -> np.ndarray:
     """(27, 2) joint positions in the root's frame: (forward, up), metres."""
-    from .rotations import matrix_from_quat
-    forward = matrix_from_quat(motion.root_rotation[frame]) @ metrics.FORWARD
+    forward = matrix_from_quat(motion.root_rotation[frame]) @ motion_metrics.FORWARD
     forward = forward[:2] / max(np.linalg.norm(forward[:2]), 1e-9)
     rel = motion.positions[frame, :, :2] - motion.root_position[frame, :2]
     return np.column_stack([rel @ forward, motion.positions[frame, :, 2] - motion.root_position[frame, 2]])
@@ -702,7 +698,7 @@ def _plot_contact_sheet(results: Results, path: Path, columns: int = 8) -> Path 
     left = {j for j, n in enumerate(skeleton.BONE_NAMES) if n.startswith("Left")}
     right = {j for j, n in enumerate(skeleton.BONE_NAMES) if n.startswith("Right")}
     for row, r in zip(axs, styled):
-        checks = r.styles or metrics.style_checks(r.processed, r.case.timeline, styles=(r.case.style,))
+        checks = r.styles or motion_metrics.style_checks(r.processed, r.case.timeline, styles=(r.case.style,))
         t0 = min(c.start for c in checks) if checks else 0.0
         t1 = max(c.end for c in checks) if checks else r.case.timeline.duration
         times = np.linspace(max(0.0, t0 - 1.0), min(r.case.timeline.duration, t1 + 1.0), columns)
@@ -738,7 +734,7 @@ def _plot_hill(results: Results, path: Path) -> Path | None:
     for motion, label, style in ((r.raw, "network only", ":"), (r.processed, "with post-processing", "-")):
         hips = motion.positions[:, 0]
         ax.plot(motion.times, hips[:, 2] - h(hips[:, 0], hips[:, 1]), style, color="#d1495b", label=f"hips above ground, {label}")
-        sites = motion.positions[:, metrics.PAW_SITES]
+        sites = motion.positions[:, motion_metrics.PAW_SITES]
         lowest = (sites[..., 2] - h(sites[..., 0], sites[..., 1])).min(axis=1)
         ax.plot(motion.times, lowest, style, color="#3a7bd5", label=f"lowest paw above ground, {label}")
     hips = r.processed.positions[:, 0]

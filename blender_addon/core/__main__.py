@@ -1,4 +1,5 @@
-"""Command line: `python -m blender_addon.core synthesize|bench|evaluate ...`.
+"""Command line: `python -m blender_addon.core synthesize|bench ...` (the motion-quality suite is
+the trainer's: `python -m trainer quality`).
 
 Bad input ends with one sentence on stderr and exit status 2, never a traceback.
 """
@@ -73,13 +74,6 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--wolves", type=_threads, default=8, help="characters in the batched run (default 8)")
     model_options(bench)
 
-    ev = sub.add_parser("evaluate", help="run the motion-quality suite against DESIGN.md's targets and write a "
-                                         "report with plots (needs matplotlib)")
-    ev.add_argument("--out", default="out/report", help="report folder (default out/report)")
-    ev.add_argument("--quick", action="store_true",
-                    help="a 2 x 2 control x correction grid and no 10-minute stability run")
-    ev.add_argument("--strict", action="store_true", help="exit with status 1 when a check fails")
-    model_options(ev)
     return parser
 
 
@@ -181,30 +175,9 @@ def _bench(args) -> None:
 THESIS_NETWORK_MS = 2.0
 
 
-def _evaluate(args) -> None:
-    from .evaluation import MATPLOTLIB_MISSING, EvaluationError, run_suite, write_report
-    from .model_files import open_model
-    try:
-        import matplotlib  # noqa: F401  (checked first: the report needs it, the suite takes a while)
-    except ImportError:
-        raise EvaluationError(MATPLOTLIB_MISSING) from None
-    engine, notice = open_model(args.model, threads=args.threads, backend=args.engine, weights=args.weights)
-    if notice:
-        print(f"note: {notice}")
-    results = run_suite(engine, quick=args.quick, progress=lambda text: print(text, flush=True))
-    index = write_report(results, args.out)
-    for check in results.checks:
-        print(f"{'PASS' if check.passed else 'FAIL'}  {check.id}: {check.measured:.4g} {check.unit} "
-              f"({'<=' if check.upper else '>='} {check.threshold:.4g})")
-    failed = sum(not c.passed for c in results.checks)
-    print(f"{len(results.checks) - failed} of {len(results.checks)} checks pass; report: {index}")
-    if args.strict and failed:
-        raise SystemExit(1)
-
-
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    return run_command({"synthesize": _synthesize, "bench": _bench, "evaluate": _evaluate}[args.command], args)
+    return run_command({"synthesize": _synthesize, "bench": _bench}[args.command], args)
 
 
 if __name__ == "__main__":

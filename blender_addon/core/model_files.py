@@ -61,7 +61,7 @@ def stand_in_model_path(experts: int = 8, hidden: int = 512, seed: int = 0) -> P
 
 
 # What the add-on and the command line run by default: the expert weights in 4-bit blocks,
-# about 3.5x faster per frame than float32 at one wolf, and the evaluation suite's checks
+# about 3.5x faster per frame than float32 at one wolf, and the motion-quality suite's checks
 # pass the same (README "Speed").
 DEFAULT_WEIGHTS = "int4"
 

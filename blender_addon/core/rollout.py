@@ -66,7 +66,7 @@ def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CON
     60 Hz poses after the rollout, never fed back into the network. ground_height: None (flat
     ground at the path's height) or a Blender height function h(x, y) -> z on arrays. settle:
     seconds to roll on past the end of the timelines, the character standing at the last point
-    (the evaluation sees a late arrival there; a bake ends where its timeline does)."""
+    (the quality suite sees a late arrival there; a bake ends where its timeline does)."""
     steps = synthesize_steps(engine, timelines, fps, control, correction, post_process=post_process,
                              ground_height=ground_height, settle=settle)
     while True:
