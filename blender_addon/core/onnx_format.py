@@ -94,16 +94,22 @@ def _str_field(number: int, text: str) -> bytes:
     return _len_field(number, text.encode("utf-8"))
 
 
-def _encode_tensor(name: str, array: np.ndarray) -> bytes:
+def _len_field_parts(number: int, parts: list) -> list:
+    """_len_field of the parts' concatenation, left as parts: a model's tensors are copied once,
+    into the final bytes, not once per enclosing message (the engine encodes models at load)."""
+    return [_key(number, _LEN), _varint(sum(len(part) for part in parts)), *parts]
+
+
+def _encode_tensor(name: str, array: np.ndarray) -> list:
+    """The TensorProto as parts (bytes, and a byte view of the array's data)."""
     array = np.asarray(array)
     code = _ONNX_TYPES.get(array.dtype.newbyteorder("="))
     if code is None:
         raise OnnxFormatError(f"tensor '{name}' has unsupported dtype {array.dtype}")
-    data = np.ascontiguousarray(array, dtype=_NUMPY_DTYPES[code]).tobytes()
+    data = memoryview(np.ascontiguousarray(array, dtype=_NUMPY_DTYPES[code]).reshape(-1)).cast("B")
     # dims is a proto2 repeated field without [packed]: one key per dimension.
     parts = [_int_field(1, d) for d in array.shape]
-    parts += [_int_field(2, code), _str_field(8, name), _len_field(9, data)]
-    return b"".join(parts)
+    return parts + [_int_field(2, code), _str_field(8, name), *_len_field_parts(9, [data])]
 
 
 def _encode_attribute(name: str, value: object) -> bytes:
@@ -149,11 +155,12 @@ def encode_model(nodes: list[Node], initializers: dict[str, np.ndarray], inputs:
     its nodes use (e.g. {"com.microsoft": 1})."""
     graph = [_len_field(1, _encode_node(n)) for n in nodes]
     graph.append(_str_field(2, graph_name))
-    graph += [_len_field(5, _encode_tensor(k, v)) for k, v in initializers.items()]
+    for k, v in initializers.items():
+        graph += _len_field_parts(5, _encode_tensor(k, v))
     graph += [_len_field(11, _encode_value_info(v)) for v in inputs]
     graph += [_len_field(12, _encode_value_info(v)) for v in outputs]
     model = [_int_field(1, ir_version), _str_field(2, producer_name),
-             _len_field(7, b"".join(graph)),
+             *_len_field_parts(7, graph),
              _len_field(8, _str_field(1, "") + _int_field(2, opset))]
     model += [_len_field(8, _str_field(1, domain) + _int_field(2, version))
               for domain, version in (domain_opsets or {}).items()]
