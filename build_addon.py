@@ -6,8 +6,9 @@
     python build_addon.py --model my.onnx          # bundle another model file as models/mann_wolf.onnx
     python build_addon.py --allow-no-model         # no bundled model: bakes use the labelled stand-in
 
-Each zip holds the add-on code (blender_addon/ without caches and dev files), the bundled
-model, and the onnxruntime wheels for that platform for Python 3.11 (Blender 4.2-5.0) and
+Each zip holds the add-on's files named in ADDON_FILES (an allow-list: the bpy layer and the
+core run time; nothing else of blender_addon/), the bundled model with its licence note
+(models/LICENCE.txt: research and education only), and the onnxruntime wheels for that platform for Python 3.11 (Blender 4.2-5.0) and
 Python 3.13 (Blender 5.1+), listed with the platform in the zip's generated manifest. Only
 onnxruntime is bundled: Blender ships numpy, and onnxruntime imports and runs without its other
 declared dependencies. Without a usable onnxruntime the add-on bakes through its numpy engine.
@@ -25,6 +26,7 @@ Needs Python 3.11+ and pip (for uncached wheels); numpy (when importable) to che
 from __future__ import annotations
 
 import argparse
+import ast
 import hashlib
 import io
 import os
@@ -80,10 +82,22 @@ PLATFORMS = {p.name: p for p in (
              note="onnxruntime 1.23.2, the last release with macOS x86_64 wheels"),
 )}
 
-# Files of blender_addon/ that go into the zip: Python sources (and the generated manifest and
-# the model, added explicitly); never caches, tests or dot-files.
-CODE_SUFFIXES = (".py",)
-EXCLUDED_DIRS = {"__pycache__", "tests", "models"}
+# The files of blender_addon/ that go into the zip, and nothing else: an allow-list, so a stray
+# script, a development module or a cache never ships. The generated manifest, the model and its
+# licence note, and the wheels are added apart. A new module of the add-on ships once it is
+# listed here; the build refuses a listed file that is missing or that imports an unlisted one.
+ADDON_FILES = (
+    "__init__.py", "action_writer.py", "bake.py", "ground.py", "operators.py", "overlay.py", "panels.py",
+    "path_edit.py", "preferences.py", "properties.py", "rig.py", "scene.py",
+    # The run time (DESIGN.md: no evaluation suite, plots or mocap readers; those are the trainer's).
+    "core/__init__.py", "core/__main__.py", "core/axes.py", "core/control_signal.py", "core/engine.py",
+    "core/errors.py", "core/features.py", "core/ik.py", "core/io.py", "core/mann_model.py",
+    "core/model_files.py", "core/onnx_format.py", "core/postprocess.py", "core/rollout.py",
+    "core/rotations.py", "core/skeleton.py", "core/smoothing.py", "core/spline.py", "core/timeline.py",
+)
+# Beside the bundled model: its terms (model_files.BUNDLED_MODEL_LICENCE, which the preferences show).
+MODEL_LICENCE_ARCNAME = "models/LICENCE.txt"
+MODEL_FILES_SOURCE = "core/model_files.py"
 FILE_MODE = 0o644
 DEFAULT_EPOCH = (1980, 1, 1, 0, 0, 0)
 
@@ -219,22 +233,60 @@ def platform_manifest(source: bytes, platform: str, wheels: list[str], origin: P
 # --------------------------------------------------------------------------- contents
 
 def code_files(addon_dir: Path = ADDON_DIR) -> tuple[list[tuple[str, Path]], list[str]]:
-    """The add-on's source files as (name in the zip, path), sorted, and the files left out."""
-    files, skipped = [], []
-    for root, dirs, names in os.walk(addon_dir):
-        dirs[:] = sorted(d for d in dirs if d not in EXCLUDED_DIRS and not d.startswith("."))
-        for name in sorted(names):
-            path = Path(root) / name
-            arcname = path.relative_to(addon_dir).as_posix()
-            if arcname == MANIFEST:
-                continue  # generated per platform
-            if name.endswith(CODE_SUFFIXES) and not name.startswith("."):
-                files.append((arcname, path))
+    """The add-on's files on the allow-list as (name in the zip, path), sorted, and the Python
+    files of blender_addon/ left out (for the summary)."""
+    missing = [name for name in ADDON_FILES if not (addon_dir / name).is_file()]
+    if missing:
+        raise BuildError(f"{addon_dir} lacks {missing[0]}, which build_addon.py's ADDON_FILES lists; "
+                         "restore it or take it off the list.")
+    listed = set(ADDON_FILES)
+    for name in ADDON_FILES:
+        unlisted = next((m for m in _imported_files(addon_dir, name) if m not in listed), None)
+        if unlisted:
+            raise BuildError(f"{name} imports {unlisted}, which is not on build_addon.py's ADDON_FILES, "
+                             "so the zip would not work; add it to the list.")
+    skipped = sorted(p.relative_to(addon_dir).as_posix() for p in addon_dir.rglob("*.py")
+                     if "__pycache__" not in p.parts and p.relative_to(addon_dir).as_posix() not in listed)
+    return sorted((name, addon_dir / name) for name in ADDON_FILES), skipped
+
+
+def _imported_files(addon_dir: Path, name: str) -> list[str]:
+    """The files of the add-on that the listed file `name` imports (relative imports, or absolute
+    ones of blender_addon.*), as names relative to addon_dir."""
+    try:
+        tree = ast.parse((addon_dir / name).read_bytes(), filename=name)
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise BuildError(f"Could not read {addon_dir / name} as Python ({exc}).") from None
+    package = list(Path(name).parent.parts)
+    found = []
+    for node in ast.walk(tree):
+        modules = []
+        if isinstance(node, ast.Import):
+            modules = [alias.name.split(".")[1:] for alias in node.names if alias.name.split(".")[0] == ADDON_DIR.name]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - node.level + 1] + (node.module.split(".") if node.module else [])
+            elif node.module and node.module.split(".")[0] == ADDON_DIR.name:
+                base = node.module.split(".")[1:]
             else:
-                skipped.append(arcname)
-    if not any(arcname == "__init__.py" for arcname, _ in files):
-        raise BuildError(f"{addon_dir} has no __init__.py, so it is not the add-on's package.")
-    return sorted(files), skipped
+                continue
+            modules = [base] + [base + [alias.name] for alias in node.names]  # `from . import x`: x may be a module
+        for parts in modules:
+            for candidate in ("/".join(parts) + ".py", "/".join(parts + ["__init__.py"])):
+                if candidate != ".py" and (addon_dir / candidate).is_file():
+                    found.append(candidate)
+    return found
+
+
+def bundled_model_licence(addon_dir: Path = ADDON_DIR) -> str:
+    """model_files.BUNDLED_MODEL_LICENCE, read from its source (importing it would need numpy)."""
+    source = addon_dir / MODEL_FILES_SOURCE
+    try:
+        tree = ast.parse(source.read_bytes())
+        return next(ast.literal_eval(node.value) for node in tree.body if isinstance(node, ast.Assign)
+                    and any(getattr(t, "id", None) == "BUNDLED_MODEL_LICENCE" for t in node.targets))
+    except (OSError, SyntaxError, ValueError, StopIteration):
+        raise BuildError(f"Could not read BUNDLED_MODEL_LICENCE from {source}.") from None
 
 
 def check_model(model: Path) -> str | None:
@@ -321,6 +373,7 @@ def plan(platforms: list[Platform], model: Path | None, cache: Path, offline: bo
     except (UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError) as exc:
         raise BuildError(f"The manifest {manifest_path} is not a valid extension manifest ({exc}).") from None
     code, skipped = code_files(addon_dir)
+    licence = (bundled_model_licence(addon_dir) + "\n").encode("utf-8")
     pin = onnxruntime_pin()
     zips = []
     for platform in platforms:
@@ -331,7 +384,7 @@ def plan(platforms: list[Platform], model: Path | None, cache: Path, offline: bo
         item = Zip(platform, zip_name(manifest, platform.name), wheels, code, text, model, skipped)
         item.entries = ([(a, p) for a, p in code] + [(MANIFEST, text)]
                         + [(f"wheels/{w.name}", w) for w in wheels]
-                        + ([(MODEL_ARCNAME, model)] if model else []))
+                        + ([(MODEL_ARCNAME, model), (MODEL_LICENCE_ARCNAME, licence)] if model else []))
         zips.append(item)
     return zips
 
@@ -388,10 +441,10 @@ def summary(item: Zip, path: Path, remark: str | None = None) -> str:
              f"  platform: {item.platform.name}" + (f" ({item.platform.note})" if item.platform.note else ""),
              f"  add-on code: {len(item.code)} files ({_mb(code_size)}) + {MANIFEST}"]
     if item.skipped:
-        lines.append(f"  left out of blender_addon/: {', '.join(item.skipped)}")
+        lines.append(f"  not on the allow-list, left out: {', '.join(item.skipped)}")
     if item.model:
         lines.append(f"  model: {MODEL_ARCNAME} ({_mb(item.model.stat().st_size)})"
-                     + (f", {remark}" if remark else ""))
+                     + (f", {remark}" if remark else "") + f"; its terms in {MODEL_LICENCE_ARCNAME}")
     else:
         lines.append("  model: none bundled (bakes use the add-on's labelled stand-in with random weights)")
     for wheel in item.wheels:

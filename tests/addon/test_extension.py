@@ -86,6 +86,11 @@ def numpy_bake(built, tmp_path_factory):
     return result, np.load(work / "poses.npz"), proc
 
 
+def archive_text(zip_path, name: str) -> str:
+    with zipfile.ZipFile(zip_path) as archive:
+        return archive.read(name).decode("utf-8")
+
+
 def validate(path) -> int:
     from bl_pkg.bl_extension_cli import cli_extension_handler
     return cli_extension_handler(["validate", str(path)])
@@ -139,9 +144,10 @@ def test_zip_holds_code_manifest_model_and_both_wheels(built, bundled_model):
     assert model == bundled_model.read_bytes()
     for required in ("__init__.py", "bake.py", "operators.py", "core/engine.py", "core/model_files.py"):
         assert required in names
-    sources = {p.relative_to(ext.REPO / "blender_addon").as_posix()
-               for p in (ext.REPO / "blender_addon").rglob("*.py") if "__pycache__" not in p.parts}
-    assert sources <= set(names)
+    # The code is the allow-list, nothing else; the model's terms lie beside it.
+    code = [n for n in names if not n.startswith(("wheels/", "models/")) and n != "blender_manifest.toml"]
+    assert code == sorted(build_addon.ADDON_FILES)
+    assert archive_text(zip_path, "models/LICENCE.txt").strip() == build_addon.bundled_model_licence()
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc") or "/." in n or n.startswith(".")
                 or n.startswith("tests/")]
     assert names == sorted(names)
