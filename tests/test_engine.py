@@ -321,6 +321,11 @@ def more_experts_stated_than_stored(path):
     return _write_parts(path, nodes, initializers, {**metadata, "mann.experts": "8"})
 
 
+def other_hidden_size_stated(path):
+    nodes, initializers, metadata = _small_model_parts()
+    return _write_parts(path, nodes, initializers, {**metadata, "mann.hidden": "many"})
+
+
 def identity_graph_with_mann_metadata(path):
     """A graph that passes the first 367 inputs through, no weights, and a MANN's metadata."""
     _, _, metadata = _small_model_parts()
@@ -333,6 +338,8 @@ BAD_WEIGHT_FILES = {
                                                    "(16, 63), expected (16, 64)."),
     "8 experts stated over 4": (more_experts_stated_than_stored, "states 8 experts in its metadata, "
                                                                  "but its weights hold 4."),
+    "hidden size unreadable": (other_hidden_size_stated, "states many hidden units in its metadata, "
+                                                         "but its weights hold 16."),
     "identity graph": (identity_graph_with_mann_metadata, "lacks the weight 'x_mean', "
                                                           "so it is not a MANN of this add-on."),
 }

@@ -420,10 +420,12 @@ def mann_weights_from_initializers(initializers: dict[str, np.ndarray], metadata
     problem = weights.shape_problem()
     if problem:
         raise ModelError(f"Model '{model}' has weights that do not fit together: {problem}.")
-    stated = metadata.get("mann.experts")
-    if stated is not None and stated.strip() != str(weights.experts):
-        raise ModelError(f"Model '{model}' states {stated} experts in its metadata, "
-                         f"but its weights hold {weights.experts}.")
+    for key, what, held in (("mann.experts", "experts", weights.experts),
+                            ("mann.hidden", "hidden units", weights.hidden)):
+        stated = metadata.get(key)
+        if stated is not None and stated.strip() != str(held):
+            raise ModelError(f"Model '{model}' states {stated} {what} in its metadata, "
+                             f"but its weights hold {held}.")
     return weights
 
 
