@@ -17,7 +17,7 @@ from .bake import BakeJob, check_character
 from .core.errors import MannError
 from .core.io import read_path, write_path
 from .ground import snapped_heights
-from .preferences import resolve_file_path
+from .preferences import BLEND_RELATIVE, resolve_file_path
 from .scene import SceneError, active_character, baking_problem, control_points, editing_problem, path_spec
 
 NO_CHARACTER = "Select a wolf armature or one of its control points first (add one with Add > Armature > MANN Wolf)."
@@ -310,6 +310,7 @@ class MANN_OT_export_path(_CharacterPoll, bpy.types.Operator, ExportHelper):
     bl_idname = "mann.export_path"
     bl_label = "Export Path"
     filename_ext = ".json"
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     @reports_errors
@@ -325,6 +326,7 @@ class MANN_OT_import_path(_EditablePoll, bpy.types.Operator, ImportHelper):
     bl_label = "Import Path"
     bl_options = {"REGISTER", "UNDO"}
     filename_ext = ".json"
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     @reports_errors

@@ -11,6 +11,8 @@ from .core.engine import onnxruntime_available
 from .core.errors import MannError
 from .core.model_files import BUNDLED_MODEL, BUNDLED_MODEL_LICENCE, DEFAULT_WEIGHTS, model_fingerprint, open_model
 
+# File paths the user may type as `//...` (relative to the .blend): resolved by resolve_file_path.
+BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
 BACKENDS = {"AUTO": "auto", "ONNXRUNTIME": "onnxruntime", "NUMPY": "numpy"}
 FALLBACK_NOTICE = ("onnxruntime could not be loaded, so bakes use the slower numpy engine; "
                    "the motion is the same.")
@@ -33,7 +35,7 @@ _ENGINE_ITEMS: list = []
 class MANN_AP_preferences(bpy.types.AddonPreferences):
     bl_idname = __package__
 
-    model_path: StringProperty(name="Model File", subtype="FILE_PATH", default="",
+    model_path: StringProperty(name="Model File", subtype="FILE_PATH", default="", options=BLEND_RELATIVE,
                                description="A trained MANN .onnx to use instead of the bundled model")
     threads: IntProperty(name="Inference Threads", default=2, min=1, max=64,
                          description="CPU threads for onnxruntime")
