@@ -10,7 +10,6 @@ transform between the two characters.
 from __future__ import annotations
 
 import bpy
-from mathutils import Matrix
 
 from .scene import SceneError, characters, control_points, editing_problem, is_character
 
@@ -128,17 +127,23 @@ def replace_points(scene, wolf, spec) -> None:
 
 # --- copies of a character -----------------------------------------------------------------------
 
-def claim_points(scene, wolf) -> bool:
-    """Make sure `wolf` owns its points; returns whether anything changed.
+def claim_points(scene, wolf) -> None:
+    """Make sure `wolf` owns its points.
 
     A character whose `owner` is another existing character that holds the same empties is a
     copy: it gets copies of those empties (moved by the copy's transform relative to the
-    original) in a path collection of its own. A renamed character just takes the new name."""
+    original) in a path collection of its own. A renamed character just takes the new name;
+    one that never had an owner (saved before the point list existed) takes its collection's
+    empties as its path."""
     settings = wolf.mann
-    if settings.owner == wolf.name:
-        return False
-    if editing_problem(wolf):
-        return False
+    if settings.owner == wolf.name or editing_problem(wolf):
+        return
+    if not settings.owner and not settings.points and settings.path is not None:
+        # A wolf saved by an add-on version before the point list: its path was the
+        # collection's empties in link order.
+        for obj in settings.path.objects:
+            if obj.type == "EMPTY":
+                settings.points.add().object = obj
     original = bpy.data.objects.get(settings.owner) if settings.owner else None
     shared = set(control_points(original)) & set(control_points(wolf)) if original is not None else set()
     if shared and original.mann.owner == original.name:
@@ -147,11 +152,10 @@ def claim_points(scene, wolf) -> bool:
         settings.path = None  # its own empties, but the original's collection: new points go to its own
         path_collection(scene, wolf)
     settings.owner = wolf.name
-    return True
 
 
 def _split_from(scene, wolf, original) -> None:
-    moved = Matrix(wolf.matrix_world) @ Matrix(original.matrix_world).inverted_safe()
+    moved = wolf.matrix_world @ original.matrix_world.inverted_safe()
     wolf.mann.path = None
     collection = path_collection(scene, wolf)
     for ref in wolf.mann.points:

@@ -334,6 +334,16 @@ def test_9_a_renamed_wolf_keeps_its_points():
     assert control_points(wolf) == points and wolf.mann.owner == "Alpha"
 
 
+def test_9_a_wolf_saved_before_the_point_list_takes_its_collections_points():
+    wolf = add_wolf()
+    names = [p.name for p in control_points(wolf)]
+    wolf.mann.points.clear()  # what a file of the earlier add-on holds: only the path collection
+    wolf.mann.owner = ""
+    select_only(wolf)
+    assert bpy.ops.mann.snap_to_ground() == {"FINISHED"}
+    assert [p.name for p in control_points(wolf)] == names and wolf.mann.owner == wolf.name
+
+
 # --- 10. the bake does not depend on the current frame ----------------------------------------------
 
 def test_10_a_wolf_on_an_animated_parent_and_keyed_points_bake_the_same_at_any_frame():
