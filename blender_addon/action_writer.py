@@ -139,7 +139,6 @@ def write_bake(view_layer, wolf, wolf_matrix: np.ndarray, motion, frame_start: i
     if slot is not None:
         animation.action_slot = slot
     settings.baked_action = action
-    settings.baked_frames = (frame_start, frame_start + motion.frames - 1)
     if previous is not None and previous != action and previous.users == 0:
         bpy.data.actions.remove(previous)
         action.name = f"{ACTION_PREFIX} {wolf.name}"  # take back the name the removed bake held
@@ -165,7 +164,6 @@ def clear_bake(view_layer, wolf) -> bool:
         settings.user_action = None
         settings.user_action_slot = ""
     settings.baked_action = None
-    settings.baked_frames = (0, -1)
     if action.users == 0:
         bpy.data.actions.remove(action)
     if settings.pre_bake_pose:

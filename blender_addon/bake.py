@@ -17,7 +17,7 @@ from .core.rollout import synthesize_steps
 from .ground import ground_height_function
 from .preferences import EngineSettings, engine_for, fallback_notice
 from .properties import MAX_FRAME, is_registered
-from .scene import CharacterSpace, SceneError, baking_problem, characters, is_character, path_spec, scene_fps
+from .scene import CharacterSpace, SceneError, baking_problem, is_character, path_spec, scene_fps
 
 
 def check_character(wolf) -> None:
@@ -131,15 +131,13 @@ class BakeJob:
         wolf, scene = self.wolf, self.scene
         motion = self.world_motion()
         action_writer.write_bake(view_layer, wolf, self.wolf_matrix, motion, self.frame_start)
-        if wolf.mann.fit_scene_range:
-            fit_scene_range(scene)
+        if wolf.mann.grow_scene_range:
+            grow_scene_range(scene, self.frame_start, self.frame_start + motion.frames - 1)
         return f"Baked {motion.frames} frames ({self.duration:.1f} s) on '{wolf.name}'."
 
 
-def fit_scene_range(scene) -> None:
-    """The scene's frame range: exactly what covers every character's bake in the scene."""
-    ranges = [tuple(w.mann.baked_frames) for w in characters(scene) if w.mann.baked_action is not None]
-    ranges = [r for r in ranges if r[1] >= r[0]]
-    if ranges:
-        scene.frame_start = min(r[0] for r in ranges)
-        scene.frame_end = max(r[1] for r in ranges)
+def grow_scene_range(scene, first: int, last: int) -> None:
+    """Widen the scene's frame range to cover frames first..last; it never shrinks (the
+    animator's shot range and other characters' bakes stay in it)."""
+    scene.frame_start = min(scene.frame_start, first)
+    scene.frame_end = max(scene.frame_end, last)

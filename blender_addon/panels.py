@@ -50,7 +50,7 @@ class MANN_PT_wolf(_Panel, bpy.types.Panel):
         col.prop(settings, "cyclic")
         col.prop(settings, "time_interval")
         col.prop(settings, "frame_start")
-        col.prop(settings, "fit_scene_range")
+        col.prop(settings, "grow_scene_range")
         col = layout.column(align=True)
         col.prop(settings, "control")
         col.prop(settings, "correction")

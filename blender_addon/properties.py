@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, FloatVectorProperty, IntProperty,
-                       IntVectorProperty, PointerProperty, StringProperty)
+                       PointerProperty, StringProperty)
 
 from .core.features import NUM_STYLES, STYLE_NAMES
 from .core.timeline import TIME_INTERVAL_MAX, TIME_INTERVAL_MIN
@@ -86,9 +86,9 @@ class MANN_PG_wolf(bpy.types.PropertyGroup):
     frame_start: IntProperty(override=OVERRIDABLE, name="Frame Start", default=1, min=0, max=MAX_FRAME,
                              description="Scene frame where the bake begins; the path and the character's "
                                          "placement are read at this frame", update=_path_changed)
-    fit_scene_range: BoolProperty(override=OVERRIDABLE, name="Fit Scene Range", default=True,
-                                  description="After a bake, set the scene's frame range to cover every "
-                                              "character's bake in the scene (it only grows to do so)")
+    grow_scene_range: BoolProperty(override=OVERRIDABLE, name="Grow Scene Range", default=True,
+                                   description="After a bake, widen the scene's frame range to cover it "
+                                               "(it never shrinks, so other bakes stay in range)")
     post_process: BoolProperty(override=OVERRIDABLE, name="Post-processing", default=True,
                                description="Lock paws in contact and follow the ground (when available)")
     ground: PointerProperty(override=OVERRIDABLE, name="Ground", type=bpy.types.Object,
@@ -96,9 +96,6 @@ class MANN_PG_wolf(bpy.types.PropertyGroup):
                                         "control points snap onto; default: the plane z = 0")
     baked_action: PointerProperty(override=OVERRIDABLE, name="Baked Action", type=bpy.types.Action,
                                   description="The action the last bake wrote (replaced by the next bake)")
-    baked_frames: IntVectorProperty(override=OVERRIDABLE, name="Baked Frames", size=2, default=(0, -1),
-                                    options={"HIDDEN"},
-                                    description="The first and last frame of the last bake")
     user_action: PointerProperty(override=OVERRIDABLE, name="Previous Action", type=bpy.types.Action,
                                  description="The action the character played before it was baked; "
                                              "Clear Bake makes it active again")

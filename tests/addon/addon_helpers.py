@@ -83,6 +83,12 @@ def key_frames(fcurve) -> np.ndarray:
     return co[0::2]
 
 
+def baked_range(wolf) -> tuple[int, int]:
+    """The first and last frame the wolf's bake keys."""
+    first, last = wolf.mann.baked_action.frame_range
+    return int(round(first)), int(round(last))
+
+
 def world_heads(wolf) -> np.ndarray:
     """Every MANN bone's evaluated head in world space (27, 3), as the user sees it."""
     matrix = wolf.matrix_world

@@ -42,10 +42,11 @@ def test_bake_keys_every_frame_of_the_duration(fps, fps_base, frame_start, varia
     duration = path_spec(wolf).timeline().duration
     assert duration == pytest.approx({"open": 3.0, "hold": 4.5, "cyclic": 4.0}[variant], abs=0.75)
     frames = math.floor(duration * fps / fps_base + 1e-6) + 1
+    scene.frame_start, scene.frame_end = 5, 8  # the range grows to cover the bake (and no more)
 
     assert bpy.ops.mann.bake() == {"FINISHED"}
 
-    assert (scene.frame_start, scene.frame_end) == (frame_start, frame_start + frames - 1)
+    assert (scene.frame_start, scene.frame_end) == (min(5, frame_start), frame_start + frames - 1)
     curves = baked_curves(wolf)
     assert set(curves) == expected_curves()
     for (path, index), fc in curves.items():
@@ -309,6 +310,7 @@ def test_operators_that_change_data_push_one_undo_step(name):
 def test_one_bake_call_does_the_whole_bake():
     """One operator call (so one undo step) makes every change of a bake."""
     wolf = add_wolf()
+    bpy.context.scene.frame_end = 20  # shorter than the bake: it grows
     before = scene_state()
     assert bpy.ops.mann.bake() == {"FINISHED"}
     after = scene_state()

@@ -62,7 +62,7 @@ def test_the_wolf_panel_names_the_bake_and_the_kept_action():
     labels = h.draw_panel(panels.MANN_PT_wolf).labels()
     assert f"Baked: {wolf.mann.baked_action.name}" in labels
     assert "Kept: MyWalkCycle (Clear Bake restores it)" in labels
-    assert ("fit_scene_range" in {name for _, name in h.draw_panel(panels.MANN_PT_wolf).props()})
+    assert ("grow_scene_range" in {name for _, name in h.draw_panel(panels.MANN_PT_wolf).props()})
 
 
 def test_the_add_armature_menu_offers_the_wolf():

@@ -11,7 +11,7 @@ bpy = pytest.importorskip("bpy")
 
 import numpy as np  # noqa: E402
 
-from addon_helpers import (PATH, Event, ModalContext, add_wolf, call_directly, current_engine,  # noqa: E402
+from addon_helpers import (PATH, Event, ModalContext, add_wolf, baked_range, call_directly, current_engine,  # noqa: E402
                            disable_addon, enable_addon, modal_bake, operator_error, scene_state, world_heads)
 from blender_addon import operators, path_edit  # noqa: E402
 from blender_addon.core import skeleton  # noqa: E402
@@ -164,13 +164,13 @@ def test_2_a_library_override_takes_new_points_and_bakes_and_keeps_both_on_save(
     assert bpy.ops.mann.point_action(action="REMOVE", index=4) == {"FINISHED"}  # its own point: fine
     assert bpy.ops.mann.add_control_point(location=(4.0, -5.0, 0.0)) == {"FINISHED"}
     assert bpy.ops.mann.bake() == {"FINISHED"}
-    frames = wolf.mann.baked_frames[1]
+    frames = baked_range(wolf)
 
     save_and_reload(tmp_path, "shot.blend")
     wolf = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE" and o.override_library)
     assert len(control_points(wolf)) == 5, "the new point did not survive the save"
     assert wolf.animation_data.action is not None and wolf.animation_data.action == wolf.mann.baked_action
-    assert wolf.mann.baked_frames[1] == frames
+    assert baked_range(wolf) == frames
 
 
 # --- 3. NLA tweak mode ------------------------------------------------------------------------------
@@ -209,9 +209,9 @@ def test_6_a_bake_that_ends_at_the_last_frames_keys_every_frame():
     wolf = add_wolf(points=PATH[:2])
     wolf.mann.frame_start = MAX_FRAME - 200
     assert bpy.ops.mann.bake() == {"FINISHED"}
-    first, last = wolf.mann.baked_frames
+    first, last = baked_range(wolf)
     assert first == MAX_FRAME - 200 and last <= MAX_FRAME
-    assert (bpy.context.scene.frame_start, bpy.context.scene.frame_end) == (first, last)
+    assert bpy.context.scene.frame_end == last
 
 
 # --- 7. the modal bake when the world changes under it ----------------------------------------------
@@ -373,21 +373,22 @@ def test_10_a_wolf_on_an_animated_parent_and_keyed_points_bake_the_same_at_any_f
 
 def test_11_the_scene_range_grows_to_cover_every_bake_and_an_option_leaves_it_alone():
     scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 20  # the animator's shot, shorter than the bakes
     a = add_wolf()
     a.mann.frame_start = 10
     b = add_wolf(points=[(5.0, 0.0, 0.0), (5.0, -1.0, 0.0)], cursor=(5.0, 0.0, 0.0))
     select_only(a)
     assert bpy.ops.mann.bake() == {"FINISHED"}
-    a_range = tuple(a.mann.baked_frames)
-    assert (scene.frame_start, scene.frame_end) == a_range
+    a_range = baked_range(a)
+    assert a_range[0] == 10 and (scene.frame_start, scene.frame_end) == (1, a_range[1])
     select_only(b)
     assert bpy.ops.mann.bake() == {"FINISHED"}
-    b_range = tuple(b.mann.baked_frames)
+    b_range = baked_range(b)
     assert b_range[1] < a_range[1], "wolf B's bake is the shorter one"
-    assert (scene.frame_start, scene.frame_end) == (min(a_range[0], b_range[0]), a_range[1])
+    assert (scene.frame_start, scene.frame_end) == (1, a_range[1]), "baking B cut off A's bake"
 
     scene.frame_start, scene.frame_end = 100, 120
-    b.mann.fit_scene_range = False
+    b.mann.grow_scene_range = False
     assert bpy.ops.mann.bake() == {"FINISHED"}
     assert (scene.frame_start, scene.frame_end) == (100, 120)
 
