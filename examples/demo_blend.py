@@ -55,7 +55,8 @@ def render_contact_sheet(scene, wolf, camera, path: Path) -> None:
     scene.display.shading.color_type = "OBJECT"
     scene.render.resolution_x, scene.render.resolution_y = TILE
     scene.render.resolution_percentage = 100
-    frames = np.linspace(scene.frame_start, scene.frame_end, SHEET_FRAMES).round().astype(int)
+    first, last = wolf.animation_data.action.frame_range  # the bake (the scene range may be longer)
+    frames = np.linspace(first, last, SHEET_FRAMES).round().astype(int)
     tiles = []
     with tempfile.TemporaryDirectory() as tmp:
         for k, frame in enumerate(frames):
@@ -85,7 +86,8 @@ def main():
     action = wolf.animation_data.action
     bpy.ops.wm.save_as_mainfile(filepath=str(OUT / "demo.blend"))
     render_contact_sheet(scene, wolf, camera, OUT / "demo_contact_sheet.png")
-    print(f"Wrote {OUT / 'demo.blend'} (action '{action.name}', frames {scene.frame_start}-{scene.frame_end}) "
+    first, last = (int(f) for f in action.frame_range)
+    print(f"Wrote {OUT / 'demo.blend'} (action '{action.name}', frames {first}-{last}) "
           f"and {OUT / 'demo_contact_sheet.png'}.")
 
 
