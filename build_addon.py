@@ -87,7 +87,7 @@ PLATFORMS = {p.name: p for p in (
 # licence note, and the wheels are added apart. A new module of the add-on ships once it is
 # listed here; the build refuses a listed file that is missing or that imports an unlisted one.
 ADDON_FILES = (
-    "__init__.py", "action_writer.py", "bake.py", "ground.py", "operators.py", "overlay.py", "panels.py",
+    "__init__.py", "action_writer.py", "bake.py", "body.py", "ground.py", "operators.py", "overlay.py", "panels.py",
     "path_edit.py", "preferences.py", "properties.py", "rig.py", "scene.py",
     # The run time (DESIGN.md: no evaluation suite, plots or mocap readers; those are the trainer's).
     "core/__init__.py", "core/__main__.py", "core/axes.py", "core/control_signal.py", "core/engine.py",

@@ -1,16 +1,14 @@
-"""The wolf rig: a 27-bone armature built from `core.skeleton`, with a small body mesh."""
+"""The wolf rig: a 27-bone armature built from `core.skeleton`, with a smooth body mesh (`body`)."""
 from __future__ import annotations
 
 import bpy
 import numpy as np
 from mathutils import Vector
 
+from .body import build_wolf_body
 from .core import axes, skeleton
 
 WOLF_NAME = "Wolf"
-BODY_RADIUS = {"Hips": 0.085, "Spine": 0.09, "Spine1": 0.095, "Neck": 0.055, "Head": 0.06, "Tail": 0.025,
-               "Tail1": 0.018}
-LEG_RADIUS = 0.028
 SITE_LENGTH = 0.04
 
 
@@ -80,39 +78,11 @@ def build_armature(context, name: str = WOLF_NAME) -> bpy.types.Object:
     return obj
 
 
-def build_body(armature: bpy.types.Object) -> bpy.types.Object:
-    """A low-poly body: a six-sided spindle around each bone, rigidly bound to it."""
+def build_body(context, armature: bpy.types.Object) -> bpy.types.Object:
+    """The wolf's smooth body (`body.build_wolf_body`), bound to `armature` by an Armature
+    modifier and not selectable, so clicks in the viewport pick the armature."""
     heads, _ = rest_pose()
-    tails = _bone_tails(heads)
-    verts, faces, groups = [], [], []
-    for j, name in enumerate(skeleton.BONE_NAMES):
-        if name.endswith("Site") or name == "Spine":
-            continue
-        radius = BODY_RADIUS.get(name, LEG_RADIUS)
-        head, tail = Vector(heads[j]), Vector(tails[j])
-        if name == "Head":  # the head spindle reaches the nose (HeadSite)
-            tail = Vector(heads[skeleton.BONE_INDEX["HeadSite"]])
-        axis = tail - head
-        if axis.length < 1e-4:
-            continue
-        frame = axis.to_track_quat("Z", "Y").to_matrix()
-        base = len(verts)
-        verts.append(head - axis * 0.08)
-        for k in range(6):
-            a = 2 * np.pi * k / 6
-            ring = frame @ Vector((np.cos(a) * radius, np.sin(a) * radius, 0.0))
-            verts.append(head + axis * 0.3 + ring)
-        verts.append(tail + axis * 0.08)
-        for k in range(6):
-            a, b = base + 1 + k, base + 1 + (k + 1) % 6
-            faces += [(base, b, a), (a, b, base + 7)]
-        groups.append((name, range(base, base + 8)))
-    mesh = bpy.data.meshes.new(WOLF_NAME + "Body")
-    mesh.from_pydata([tuple(v) for v in verts], [], faces)
-    mesh.update()
-    body = bpy.data.objects.new(WOLF_NAME + "Body", mesh)
-    for name, indices in groups:
-        body.vertex_groups.new(name=name).add(list(indices), 1.0, "REPLACE")
+    body = build_wolf_body(context, heads, WOLF_NAME + "Body")
     body.parent = armature
     body.modifiers.new("Armature", "ARMATURE").object = armature
     body.hide_select = True
@@ -126,7 +96,7 @@ def add_wolf(context, location) -> bpy.types.Object:
     armature = build_armature(context)
     armature.location = location
     wolf_collection.objects.link(armature)
-    wolf_collection.objects.link(build_body(armature))
+    wolf_collection.objects.link(build_body(context, armature))
     path = bpy.data.collections.new(armature.name + " Path")
     wolf_collection.children.link(path)
     armature.mann.path = path
