@@ -15,12 +15,15 @@ from blender_addon.core import skeleton  # noqa: E402
 pytestmark = pytest.mark.usefixtures("addon")
 
 # The longest an edge of the body may grow, relative to its rest length, in the poses below.
-# Measured: 2.1 (sit) and 1.9 (lie), at the hip and the hock folds.
+# Measured: at most 2.1 in both, round the hips and the tail's root. Baked motions with the
+# bundled model bend the tail further: there the worst of the 9,000 edges reaches 3.0 (walk) to
+# 6.0 (sit), a few short edges under the tail's root; 99.9% of them stay under 2.2 (walk) to 3.9.
 MAX_EDGE_STRETCH = 3.0
 
 # Joint pitches (degrees about the wolf's side axis, +X; positive turns a bone pointing forward
 # downward), each relative to its parent, that fold the standing wolf into a sit (front up, hind
-# legs folded under it, front legs upright) and a lie (hind legs folded, front legs forward).
+# legs folded under it, front legs upright) and a lie (hind legs folded, front legs forward). The
+# root stays where it is, so the folded legs hang in the air: what is tested is the joints' bend.
 FOLDED_HIND_LEGS = {"LeftUpLeg": -70.0, "RightUpLeg": -70.0, "LeftLeg": 120.0, "RightLeg": 120.0,
                     "LeftFoot": -60.0, "RightFoot": -60.0}
 SIT_PITCH = {**FOLDED_HIND_LEGS, "Spine": -35.0, "LeftArm": 35.0, "RightArm": 35.0, "Neck": 20.0}
