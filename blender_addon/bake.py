@@ -13,17 +13,16 @@ import math
 import numpy as np
 
 from . import action_writer, rig
-from .core.rollout import synthesize_steps
+from .core.rollout import frame_count, synthesize_steps
 from .ground import ground_height_function
 from .preferences import EngineSettings, engine_for, fallback_notice
 from .properties import MAX_FRAME, is_registered
-from .scene import CharacterSpace, SceneError, baking_problem, is_character, path_spec, scene_fps
+from .scene import NO_CHARACTER, CharacterSpace, SceneError, baking_problem, is_character, path_spec, scene_fps
 
 
 def check_character(wolf) -> None:
     if not is_character(wolf):
-        raise SceneError("Select a wolf armature or one of its control points first (add one with "
-                         "Add > Armature > MANN Wolf).")
+        raise SceneError(NO_CHARACTER)
     missing = rig.missing_bones(wolf)
     if missing:
         raise SceneError(f"Armature '{wolf.name}' is missing {len(missing)} MANN bone(s), e.g. '{missing[0]}'; "
@@ -31,11 +30,6 @@ def check_character(wolf) -> None:
     problem = baking_problem(wolf)
     if problem:
         raise SceneError(problem)
-
-
-def frame_count(duration: float, fps: float) -> int:
-    """How many frames a bake of `duration` seconds keys at `fps` (as the rollout samples them)."""
-    return int(math.floor(duration * fps + 1e-6)) + 1
 
 
 class _FirstFrame:

@@ -18,9 +18,8 @@ from .core.errors import MannError
 from .core.io import read_path, write_path
 from .ground import snapped_heights
 from .preferences import BLEND_RELATIVE, resolve_file_path
-from .scene import SceneError, active_character, baking_problem, control_points, editing_problem, path_spec
-
-NO_CHARACTER = "Select a wolf armature or one of its control points first (add one with Add > Armature > MANN Wolf)."
+from .scene import (NO_CHARACTER, SceneError, active_character, baking_problem, control_points, editing_problem,
+                    path_spec)
 
 
 def sentence(exc: MannError) -> str:
@@ -150,7 +149,7 @@ class MANN_OT_bake(_BakingPoll, bpy.types.Operator):
     def _start(self, context) -> bool:
         try:
             wolf = require_character(context)
-            check_character(wolf)
+            check_character(wolf)  # refused before the copy's points are claimed: nothing changes
             path_edit.claim_points(context.scene, wolf)
             self._job = BakeJob(context, wolf)
         except MannError as exc:
@@ -236,9 +235,7 @@ class MANN_OT_clear_bake(_BakingPoll, bpy.types.Operator):
     @reports_errors
     def execute(self, context):
         wolf = require_character(context)
-        problem = baking_problem(wolf)
-        if problem:
-            raise SceneError(problem)
+        check_character(wolf)
         if not action_writer.clear_bake(context.view_layer, wolf):
             self.report({"INFO"}, f"'{wolf.name}' has no baked action.")
             return {"CANCELLED"}

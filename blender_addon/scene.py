@@ -14,6 +14,9 @@ from .core.features import NUM_STYLES
 from .core.io import PathSpec
 
 
+NO_CHARACTER = "Select a wolf armature or one of its control points first (add one with Add > Armature > MANN Wolf)."
+
+
 class SceneError(MannError):
     """The scene cannot be used as it is (one sentence for the user)."""
 

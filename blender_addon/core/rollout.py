@@ -164,10 +164,15 @@ def _rollout(engine, timelines, control: float, correction: float, report_every:
     return motions
 
 
+def frame_count(duration: float, fps: float) -> int:
+    """How many frames `duration` seconds of motion are sampled to at `fps` (both ends included)."""
+    return int(np.floor(duration * fps + 1e-6)) + 1
+
+
 def _resample(m: _NetworkMotion, fps: float) -> _NetworkMotion:
     """Sample the 60 Hz states at `fps`: lerp positions, slerp rotations, then rebuild
     joint positions by forward kinematics so the skeleton stays rigid."""
-    times = np.arange(int(np.floor(m.duration * fps + 1e-6)) + 1) / fps
+    times = np.arange(frame_count(m.duration, fps)) / fps
     x = np.minimum(times * FPS, len(m.times) - 1)
     if fps == FPS:  # no interpolation: keep the network's frames bit for bit
         keep = slice(0, len(times))
