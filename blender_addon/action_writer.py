@@ -13,39 +13,27 @@ import json
 import bpy
 import numpy as np
 
-from . import rig
 from .core import skeleton
-from .core.rotations import make_continuous, matrix_from_quat, quat_from_matrix
+from .core.retarget import Retargeted, TargetRig, retarget
+from .core.rotations import matrix_from_quat
 
 ACTION_PREFIX = "MANN Bake"
 CONTACT_PROPERTY = "mann_contact_{}"
-ROOT_BONE = skeleton.BONE_NAMES[skeleton.ROOT]
+SETTING_PATH = 'pose.bones["{}"]["{}"]'
 
 
-def pose_channels(wolf, wolf_matrix: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame pose-bone rotations (F, 27, 4) and the root bone's location (F, 3), in the
-    bones' own rest frames, reproducing `motion`'s world joints on this armature placed at
-    `wolf_matrix` (4 x 4, world)."""
-    rest = rig.bone_rest_matrices(wolf)
-    rest_rot = rest[:, :3, :3]
-    _, standing = rig.rest_pose()
-    # The constant turn from each joint frame to its Blender bone frame, read off the rest pose.
-    joint_to_bone = np.swapaxes(standing, -1, -2) @ rest_rot
+def bone_keys(target: TargetRig, wolf_matrix: np.ndarray, motion) -> Retargeted:
+    """The keys for the character's keyed bones (`target`) reproducing `motion` (world
+    coordinates, at the character's size) on the armature placed at `wolf_matrix` (4 x 4)."""
     scale = np.linalg.norm(wolf_matrix[:3, :3], axis=0)
     inv_rot = (wolf_matrix[:3, :3] / scale).T
+    origin = wolf_matrix[:3, 3]
 
-    posed = inv_rot @ matrix_from_quat(motion.rotations) @ joint_to_bone  # (F, 27, 3, 3) armature space
-    parents = np.maximum(skeleton.PARENTS, 0)
-    # matrix_basis = (rest_parent^-1 rest)^-1 (posed_parent^-1 posed)
-    rest_rel = np.swapaxes(rest_rot[parents], -1, -2) @ rest_rot
-    posed_rel = np.swapaxes(posed[:, parents], -1, -2) @ posed
-    basis = np.swapaxes(rest_rel, -1, -2) @ posed_rel
-    basis[:, skeleton.ROOT] = rest_rot[skeleton.ROOT].T @ posed[:, skeleton.ROOT]
+    def local(points):
+        return ((points - origin) @ inv_rot.T) / scale
 
-    hips_world = motion.positions[:, skeleton.ROOT]
-    hips_local = ((hips_world - wolf_matrix[:3, 3]) @ inv_rot.T) / scale
-    location = (hips_local - rest[skeleton.ROOT, :3, 3]) @ rest_rot[skeleton.ROOT]
-    return make_continuous(quat_from_matrix(basis)), location
+    return retarget(target, local(motion.positions), inv_rot @ matrix_from_quat(motion.rotations),
+                    local(motion.root_position), inv_rot @ matrix_from_quat(motion.root_rotation))
 
 
 def _channelbag(action, slot):
@@ -74,51 +62,72 @@ def _write_curve(channelbag, data_path: str, index: int, frames: np.ndarray, val
     fc.update()
 
 
-def _record_pose(wolf) -> str:
+def _record_pose(wolf, target: TargetRig, settings: dict) -> str:
     """The rotation modes and values of every channel the bake keys, as JSON."""
     bones = {}
-    for name in skeleton.BONE_NAMES:
-        bone = wolf.pose.bones[name]
-        bones[name] = {"rotation_mode": bone.rotation_mode, "rotation_quaternion": list(bone.rotation_quaternion),
-                       "rotation_euler": list(bone.rotation_euler),
-                       "rotation_axis_angle": list(bone.rotation_axis_angle)}
-        if name == ROOT_BONE:
-            bones[name]["location"] = list(bone.location)
-    return json.dumps(bones)
+    for keyed in target.bones:
+        bone = wolf.pose.bones[keyed.name]
+        bones[keyed.name] = {"rotation_mode": bone.rotation_mode,
+                             "rotation_quaternion": list(bone.rotation_quaternion),
+                             "rotation_euler": list(bone.rotation_euler),
+                             "rotation_axis_angle": list(bone.rotation_axis_angle)}
+        if keyed.keys_location:
+            bones[keyed.name]["location"] = list(bone.location)
+    values = {bone: {key: wolf.pose.bones[bone].get(key) for key in props} for bone, props in settings.items()}
+    return json.dumps({"bones": bones, "settings": values})
 
 
 def _restore_pose(wolf, recorded: str) -> None:
-    for name, channels in json.loads(recorded).items():
+    recorded = json.loads(recorded)
+    if "bones" not in recorded:  # recorded by a version that keyed only the built-in wolf's bones
+        recorded = {"bones": recorded, "settings": {}}
+    for name, channels in recorded["bones"].items():
         bone = wolf.pose.bones.get(name)
         if bone is None:
             continue
         for attribute, value in channels.items():
             setattr(bone, attribute, value)
+    for name, props in recorded["settings"].items():
+        bone = wolf.pose.bones.get(name)
+        for key, value in props.items() if bone is not None else ():
+            if value is None:
+                bone.pop(key, None)
+            else:
+                bone[key] = value
 
 
-def _new_action(wolf, motion, rotations, location, frames):
+def _new_action(wolf, motion, target: TargetRig, keys: Retargeted, settings: dict, frames):
     action = bpy.data.actions.new(f"{ACTION_PREFIX} {wolf.name}")
     slot = action.slots.new(id_type="OBJECT", name=wolf.name) if hasattr(action, "slots") else None
     channelbag = _channelbag(action, slot)
-    for j, name in enumerate(skeleton.BONE_NAMES):
-        group = channelbag.groups.new(name)
+    for k, bone in enumerate(target.bones):
+        group = channelbag.groups.new(bone.name)
         for i in range(4):
-            _write_curve(channelbag, f'pose.bones["{name}"].rotation_quaternion', i, frames, rotations[:, j, i], group)
-        if j == skeleton.ROOT:
+            _write_curve(channelbag, f'pose.bones["{bone.name}"].rotation_quaternion', i, frames,
+                         keys.rotations[:, k, i], group)
+        if bone.keys_location:
             for i in range(3):
-                _write_curve(channelbag, f'pose.bones["{name}"].location', i, frames, location[:, i], group)
+                _write_curve(channelbag, f'pose.bones["{bone.name}"].location', i, frames, keys.locations[:, k, i],
+                             group)
+    if settings:
+        group = channelbag.groups.new("Rig Settings")
+        for bone, props in settings.items():
+            for key, value in props.items():
+                _write_curve(channelbag, SETTING_PATH.format(bone, key), 0, frames[:1], np.array([value]), group)
     contacts = channelbag.groups.new("Contacts")
     for k, site in enumerate(skeleton.CONTACT_SITES):
         _write_curve(channelbag, f'["{CONTACT_PROPERTY.format(site)}"]', 0, frames, motion.contacts[:, k], contacts)
     return action, slot
 
 
-def write_bake(view_layer, wolf, wolf_matrix: np.ndarray, motion, frame_start: int):
-    """Key `motion` (sampled at the scene's rate) on every frame from `frame_start` into a new
+def write_bake(view_layer, wolf, wolf_matrix: np.ndarray, motion, frame_start: int, target: TargetRig,
+               rig_settings: dict):
+    """Key `motion` (sampled at the scene's rate) on every frame from `frame_start` onto the
+    character's keyed bones (`target`, with the `rig_settings` keyed as constants) into a new
     action made active on the character, replacing its previous bake; returns the action."""
-    rotations, location = pose_channels(wolf, wolf_matrix, motion)
+    keys = bone_keys(target, wolf_matrix, motion)
     frames = frame_start + np.arange(motion.frames, dtype=np.float64)
-    action, slot = _new_action(wolf, motion, rotations, location, frames)
+    action, slot = _new_action(wolf, motion, target, keys, rig_settings, frames)
 
     view_layer.update()  # BLENDER_NOTES.md: evaluate before swapping actions
     settings = wolf.mann
@@ -130,9 +139,12 @@ def write_bake(view_layer, wolf, wolf_matrix: np.ndarray, motion, frame_start: i
         slot_playing = getattr(animation, "action_slot", None)
         settings.user_action_slot = slot_playing.identifier if slot_playing else ""
     if not settings.pre_bake_pose:  # recorded until Clear Bake: later bakes find the modes already forced
-        settings.pre_bake_pose = _record_pose(wolf)
-    for name in skeleton.BONE_NAMES:
-        wolf.pose.bones[name].rotation_mode = "QUATERNION"
+        settings.pre_bake_pose = _record_pose(wolf, target, rig_settings)
+    for bone in target.bones:
+        wolf.pose.bones[bone.name].rotation_mode = "QUATERNION"
+    for bone, props in rig_settings.items():
+        for key, value in props.items():
+            wolf.pose.bones[bone][key] = value
     for k, site in enumerate(skeleton.CONTACT_SITES):
         wolf[CONTACT_PROPERTY.format(site)] = float(motion.contacts[0, k])
     animation.action = action

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from . import action_writer, rig
+from . import action_writer, character_rig
 from .core.rollout import frame_count, synthesize_steps
 from .ground import ground_height_function
 from .preferences import EngineSettings, engine_for, fallback_notice
@@ -23,11 +23,7 @@ from .scene import NO_CHARACTER, CharacterSpace, SceneError, baking_problem, is_
 def check_character(wolf) -> None:
     if not is_character(wolf):
         raise SceneError(NO_CHARACTER)
-    missing = rig.missing_bones(wolf)
-    if missing:
-        raise SceneError(f"Armature '{wolf.name}' is missing {len(missing)} MANN bone(s), e.g. '{missing[0]}'; "
-                         "add a new wolf instead.")
-    problem = baking_problem(wolf)
+    problem = character_rig.map_problem(wolf, character_rig.stored_map(wolf)) or baking_problem(wolf)
     if problem:
         raise SceneError(problem)
 
@@ -60,8 +56,10 @@ class BakeJob:
         engine_settings = EngineSettings.from_context(context)
         self.engine, self.notice = engine_for(engine_settings)
         self.fallback_notice = fallback_notice(self.engine, engine_settings)
+        self.bone_map = character_rig.stored_map(wolf)
         with _FirstFrame(scene, self.frame_start):
-            self.space = CharacterSpace.of(wolf)
+            self.target = character_rig.target_rig(context.view_layer, wolf, self.bone_map)
+            self.space = CharacterSpace.of(wolf, self.target.size)
             self.wolf_matrix = np.array(wolf.matrix_world)
             timeline = path_spec(wolf, self.space).timeline()
             world_ground = ground_height_function(context.evaluated_depsgraph_get(), settings.ground)
@@ -124,7 +122,8 @@ class BakeJob:
             raise SceneError(problem)
         wolf, scene = self.wolf, self.scene
         motion = self.world_motion()
-        action_writer.write_bake(view_layer, wolf, self.wolf_matrix, motion, self.frame_start)
+        action_writer.write_bake(view_layer, wolf, self.wolf_matrix, motion, self.frame_start, self.target,
+                                 self.bone_map.settings)
         if wolf.mann.grow_scene_range:
             grow_scene_range(scene, self.frame_start, self.frame_start + motion.frames - 1)
         return f"Baked {motion.frames} frames ({self.duration:.1f} s) on '{wolf.name}'."

@@ -12,8 +12,9 @@ import numpy as np
 from bpy.props import EnumProperty, FloatVectorProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from . import action_writer, path_edit, rig
+from . import action_writer, character_rig, path_edit, rig
 from .bake import BakeJob, check_character
+from .core import bone_map as maps
 from .core.errors import MannError
 from .core.io import read_path, write_path
 from .ground import snapped_heights
@@ -334,7 +335,132 @@ class MANN_OT_import_path(_EditablePoll, bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
+class _ArmaturePoll:
+    """Poll for operators on the active armature (a character or not yet)."""
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        if obj is None or obj.type != "ARMATURE":
+            cls.poll_message_set("Select an armature first.")
+            return False
+        problem = editing_problem(obj)
+        if problem:
+            cls.poll_message_set(problem)
+            return False
+        return True
+
+
+def _active_armature(context):
+    obj = context.active_object
+    if obj is None or obj.type != "ARMATURE":
+        raise SceneError("Select an armature first.")
+    problem = editing_problem(obj)
+    if problem:
+        raise SceneError(problem)
+    return obj
+
+
+class MANN_OT_use_rig(_ArmaturePoll, bpy.types.Operator):
+    """Make the active armature a MANN character: its bone map is the Bone Map editor's, or detected
+    (the built-in wolf, the rig Rigify generates from its Wolf meta-rig, Rigify's quadruped meta-rigs)"""
+    bl_idname = "mann.use_rig"
+    bl_label = "Use This Rig"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @reports_errors
+    def execute(self, context):
+        if context.mode not in ("OBJECT", "POSE"):
+            raise SceneError("Use This Rig works in Object or Pose Mode; leave Edit Mode first.")
+        self.report({"INFO"}, character_rig.use_rig(context.view_layer, context.active_object))
+        return {"FINISHED"}
+
+
+class MANN_OT_bone_map_row(_ArmaturePoll, bpy.types.Operator):
+    """Edit the active armature's bone map"""
+    bl_idname = "mann.bone_map_row"
+    bl_label = "Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    action: EnumProperty(items=[("ADD", "Add", "Add a row (the active bone, if any)"),
+                                ("REMOVE", "Remove", "Remove the active row"),
+                                ("UP", "Up", "Move the row earlier (earlier in its joint's chain)"),
+                                ("DOWN", "Down", "Move the row later"),
+                                ("DETECT", "Detect", "Fill the map from the known rig whose bones this armature has"),
+                                ("CLEAR", "Clear", "Remove every row")])
+
+    @reports_errors
+    def execute(self, context):
+        armature = _active_armature(context)
+        settings = armature.mann
+        rows, index = settings.bone_map, settings.active_bone
+        if self.action == "ADD":
+            row = rows.add()
+            active = context.active_pose_bone if context.mode == "POSE" else None
+            row.bone = active.name if active is not None else ""
+            settings.active_bone = len(rows) - 1
+        elif self.action == "DETECT":
+            known = maps.detect(armature.data.bones.keys())
+            if known is None:
+                raise SceneError(f"'{armature.name}' does not match a rig the add-on knows; map its bones by hand.")
+            character_rig.store_map(armature, known)
+        elif self.action == "CLEAR":
+            rows.clear()
+            settings.active_bone = 0
+        elif not 0 <= index < len(rows):
+            return {"CANCELLED"}
+        elif self.action == "REMOVE":
+            rows.remove(index)
+            settings.active_bone = max(0, min(index, len(rows) - 1))
+        else:
+            target = index - 1 if self.action == "UP" else index + 1
+            if not 0 <= target < len(rows):
+                return {"CANCELLED"}
+            rows.move(index, target)
+            settings.active_bone = target
+        return {"FINISHED"}
+
+
+class MANN_OT_save_bone_map(_ArmaturePoll, bpy.types.Operator, ExportHelper):
+    """Save the active armature's bone map as a JSON preset"""
+    bl_idname = "mann.save_bone_map"
+    bl_label = "Save Bone Map"
+    filename_ext = ".json"
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    @reports_errors
+    def execute(self, context):
+        armature = _active_armature(context)
+        bone_map = character_rig.editor_map(armature)
+        if bone_map is None:
+            raise SceneError(f"'{armature.name}' has no bone map to save; fill it in (or Detect) first.")
+        bone_map.save(resolve_file_path(self.filepath, "bone map"))
+        return {"FINISHED"}
+
+
+class MANN_OT_load_bone_map(_ArmaturePoll, bpy.types.Operator, ImportHelper):
+    """Replace the active armature's bone map with a JSON preset"""
+    bl_idname = "mann.load_bone_map"
+    bl_label = "Load Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+    filename_ext = ".json"
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    @reports_errors
+    def execute(self, context):
+        armature = _active_armature(context)
+        bone_map = maps.load(resolve_file_path(self.filepath, "bone map"))
+        problem = character_rig.map_problem(armature, bone_map)
+        if problem:
+            raise SceneError(problem)
+        character_rig.store_map(armature, bone_map)
+        return {"FINISHED"}
+
+
 CLASSES = (MANN_OT_add_wolf, MANN_OT_add_control_point, MANN_OT_bake, MANN_OT_clear_bake, MANN_OT_point_action,
-           MANN_OT_snap_to_ground, MANN_OT_export_path, MANN_OT_import_path)
+           MANN_OT_snap_to_ground, MANN_OT_export_path, MANN_OT_import_path, MANN_OT_use_rig, MANN_OT_bone_map_row,
+           MANN_OT_save_bone_map, MANN_OT_load_bone_map)
 
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

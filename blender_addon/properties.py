@@ -8,9 +8,10 @@ never change it. Modules that draw from these settings (the overlay) subscribe t
 from __future__ import annotations
 
 import bpy
-from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, FloatVectorProperty, IntProperty,
-                       PointerProperty, StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, PointerProperty, StringProperty)
 
+from .core.bone_map import ROLES
 from .core.features import NUM_STYLES, STYLE_NAMES
 from .core.timeline import TIME_INTERVAL_MAX, TIME_INTERVAL_MIN
 
@@ -59,6 +60,18 @@ class MANN_PG_point_ref(bpy.types.PropertyGroup):
                             description="The control-point empty at this place of the path")
 
 
+ROLE_ITEMS = [(role, "Root (travel)" if role == "ROOT" else role, "") for role in ROLES]
+
+
+class MANN_PG_bone(bpy.types.PropertyGroup):
+    """One row of a character's bone map: a MANN joint and the rig bone standing for it (a
+    joint listed on several rows maps to that chain of bones, in row order)."""
+    role: EnumProperty(override=OVERRIDABLE, name="Joint", items=ROLE_ITEMS, default="Hips",
+                       description="The MANN joint (or the ground-level root carrying the travel)")
+    bone: StringProperty(override=OVERRIDABLE, name="Bone", default="",
+                         description="The rig's bone that the joint drives")
+
+
 class MANN_PG_wolf(bpy.types.PropertyGroup):
     """A character's path, bake settings and what its bake replaced."""
     is_character: BoolProperty(override=OVERRIDABLE, name="Character", default=False,
@@ -101,12 +114,22 @@ class MANN_PG_wolf(bpy.types.PropertyGroup):
                                              "Clear Bake makes it active again")
     user_action_slot: StringProperty(override=OVERRIDABLE, name="Previous Slot", default="", options={"HIDDEN"},
                                      description="The identifier of that action's slot")
+    bone_map: CollectionProperty(type=MANN_PG_bone, override={"LIBRARY_OVERRIDABLE", "USE_INSERTION"},
+                                 name="Bone Map", description="Which bones stand for which MANN joints; "
+                                                              "empty on the built-in wolf")
+    active_bone: IntProperty(override=OVERRIDABLE, name="Active Bone Map Row", default=0, min=0)
+    rig_settings: StringProperty(override=OVERRIDABLE, name="Rig Settings", default="", options={"HIDDEN"},
+                                 description="Rig properties the bake keys as constants (JSON: bone -> "
+                                             "{property: value}), e.g. Rigify's IK/FK switches set to FK")
+    leg_ik: BoolProperty(override=OVERRIDABLE, name="Paw IK", default=True,
+                         description="Put the rig's paws where the MANN dog's paws are (scaled to the rig), "
+                                     "so planted paws stay planted on a rig of other proportions")
     pre_bake_pose: StringProperty(override=OVERRIDABLE, name="Pose Before the Bake", default="", options={"HIDDEN"},
                                   description="The rotation modes and values of the channels the bake keys, "
                                               "as they were before it (JSON); Clear Bake restores them")
 
 
-CLASSES = (MANN_PG_point, MANN_PG_point_ref, MANN_PG_wolf)
+CLASSES = (MANN_PG_point, MANN_PG_point_ref, MANN_PG_bone, MANN_PG_wolf)
 
 
 def is_registered() -> bool:

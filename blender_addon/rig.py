@@ -6,17 +6,11 @@ import numpy as np
 from mathutils import Vector
 
 from .body import build_wolf_body
-from .core import axes, skeleton
+from .core import skeleton
+from .core.retarget import source_rest
 
 WOLF_NAME = "Wolf"
 SITE_LENGTH = 0.04
-
-
-def rest_pose() -> tuple[np.ndarray, np.ndarray]:
-    """Joint positions (27, 3) and rotations (27, 3, 3) of the standing pose in Blender
-    coordinates, facing -Y, relative to the armature object."""
-    pos, rot = skeleton.standing_pose()
-    return axes.to_blender(pos), axes.rotations_to_blender(rot)
 
 
 def _side(name: str) -> str:
@@ -42,7 +36,7 @@ def _bone_tails(heads: np.ndarray) -> np.ndarray:
 
 def build_armature(context, name: str = WOLF_NAME) -> bpy.types.Object:
     """A new armature object (not linked to any collection) in the standing rest pose."""
-    heads, _ = rest_pose()
+    heads, _ = source_rest()
     tails = _bone_tails(heads)
     arm = bpy.data.armatures.new(name)
     arm.display_type = "OCTAHEDRAL"
@@ -81,7 +75,7 @@ def build_armature(context, name: str = WOLF_NAME) -> bpy.types.Object:
 def build_body(context, armature: bpy.types.Object) -> bpy.types.Object:
     """The wolf's smooth body (`body.build_wolf_body`), bound to `armature` by an Armature
     modifier and not selectable, so clicks in the viewport pick the armature."""
-    heads, _ = rest_pose()
+    heads, _ = source_rest()
     body = build_wolf_body(context, heads, WOLF_NAME + "Body")
     body.parent = armature
     body.modifiers.new("Armature", "ARMATURE").object = armature
@@ -108,14 +102,3 @@ def add_wolf(context, location) -> bpy.types.Object:
     context.view_layer.objects.active = armature
     context.view_layer.update()  # evaluates the armature once (BLENDER_NOTES.md: avoids a crash on re-bake)
     return armature
-
-
-def missing_bones(armature: bpy.types.Object) -> list[str]:
-    """Bones of the MANN skeleton that this armature lacks."""
-    data = armature.data if armature and armature.type == "ARMATURE" else None
-    return [n for n in skeleton.BONE_NAMES if data is None or n not in data.bones]
-
-
-def bone_rest_matrices(armature: bpy.types.Object) -> np.ndarray:
-    """Each bone's rest matrix (27, 4, 4) in armature space, in skeleton order."""
-    return np.array([np.array(armature.data.bones[n].matrix_local) for n in skeleton.BONE_NAMES])

@@ -83,7 +83,8 @@ class CharacterSpace:
     scale: float
 
     @classmethod
-    def of(cls, obj) -> "CharacterSpace":
+    def of(cls, obj, rig_size: float = 1.0) -> "CharacterSpace":
+        """The space of `obj` for a rig `rig_size` times the MANN dog's size (see core.retarget)."""
         matrix = np.array(obj.matrix_world)
         axes = matrix[:3, :3]
         sizes = np.linalg.norm(axes, axis=0)
@@ -94,7 +95,7 @@ class CharacterSpace:
         if sizes.max() - sizes.min() > 1e-4 * sizes.max():
             raise SceneError(f"'{obj.name}' is scaled unevenly ({', '.join(f'{s:.3g}' for s in sizes)}); "
                              "give it the same scale on every axis.")
-        return cls(matrix[:3, 3].copy(), float(sizes.mean()))
+        return cls(matrix[:3, 3].copy(), float(sizes.mean()) * rig_size)
 
     def to_engine(self, positions: np.ndarray) -> np.ndarray:
         return self.origin + (np.asarray(positions, dtype=np.float64) - self.origin) / self.scale

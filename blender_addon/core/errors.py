@@ -9,6 +9,10 @@ class PathError(MannError, ValueError):
     """The authored path (control points, path.json) is invalid."""
 
 
+class BoneMapError(MannError, ValueError):
+    """A bone map (a rig's mapping to the MANN joints, or its preset file) that cannot be used."""
+
+
 class ModelError(MannError):
     """The model file is missing, unreadable or does not match this add-on's layout."""
 

@@ -88,23 +88,24 @@ def _remove_action(wolf) -> None:
             bpy.data.actions.remove(action)
 
 
-def _keyframe_insert(wolf, rotations, location, contacts, frames: int) -> float:
+def _keyframe_insert(wolf, target, keys, contacts, frames: int) -> float:
     """Key the first `frames` frames of the same channels one keyframe_insert at a time."""
     from blender_addon.core import skeleton
     _remove_action(wolf)
-    bones = [wolf.pose.bones[name] for name in skeleton.BONE_NAMES]
-    hips = bones[skeleton.ROOT]
+    bones = [wolf.pose.bones[b.name] for b in target.bones]
+    located = [k for k, b in enumerate(target.bones) if b.keys_location]
     props = [f"mann_contact_{site}" for site in skeleton.CONTACT_SITES]
     for prop in props:
         wolf[prop] = 0.0
     start = time.perf_counter()
     for f in range(frames):
         frame = 1 + f
-        for j, bone in enumerate(bones):
-            bone.rotation_quaternion = rotations[f, j]
+        for k, bone in enumerate(bones):
+            bone.rotation_quaternion = keys.rotations[f, k]
             bone.keyframe_insert("rotation_quaternion", frame=frame)
-        hips.location = location[f]
-        hips.keyframe_insert("location", frame=frame)
+        for k in located:
+            bones[k].location = keys.locations[f, k]
+            bones[k].keyframe_insert("location", frame=frame)
         for k, prop in enumerate(props):
             wolf[prop] = float(contacts[f, k])
             wolf.keyframe_insert(f'["{prop}"]', frame=frame)
@@ -136,7 +137,7 @@ def main() -> int:
     job.finish(bpy.context.view_layer)
     write_seconds = time.perf_counter() - start
     start = time.perf_counter()
-    rotations, location = action_writer.pose_channels(wolf, job.wolf_matrix, job.world_motion())  # the conversion part of the writing
+    keys = action_writer.bone_keys(job.target, job.wolf_matrix, job.world_motion())  # the conversion part of the writing
     convert_seconds = time.perf_counter() - start
     frames = job.motion.frames
     network_frames = int(round(job.duration * 60)) + 1
@@ -147,12 +148,12 @@ def main() -> int:
     insert_frames = min(args.insert_frames or frames, frames)
     contacts = job.motion.contacts
     if insert_frames >= frames:
-        insert_seconds = _keyframe_insert(wolf, rotations, location, contacts, frames)
+        insert_seconds = _keyframe_insert(wolf, job.target, keys, contacts, frames)
         insert_note = "measured on every frame"
     else:
         half = max(insert_frames // 2, 1)
-        t_half = _keyframe_insert(wolf, rotations, location, contacts, half)
-        t_full = _keyframe_insert(wolf, rotations, location, contacts, insert_frames)
+        t_half = _keyframe_insert(wolf, job.target, keys, contacts, half)
+        t_full = _keyframe_insert(wolf, job.target, keys, contacts, insert_frames)
         # t(n) = a n + b n^2 through both measurements, evaluated at the whole bake.
         n1, n2 = half, insert_frames
         b = (t_full / n2 - t_half / n1) / (n2 - n1)

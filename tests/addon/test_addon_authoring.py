@@ -8,9 +8,8 @@ bpy = pytest.importorskip("bpy")
 import numpy as np  # noqa: E402
 
 from addon_helpers import PATH, add_wolf, set_style  # noqa: E402
-from blender_addon import rig  # noqa: E402
 from blender_addon.scene import control_points  # noqa: E402
-from blender_addon.core import skeleton  # noqa: E402
+from blender_addon.core import retarget, skeleton  # noqa: E402
 from blender_addon.core.features import NUM_STYLES, STYLE_INDEX  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("addon")
@@ -29,7 +28,7 @@ def test_add_wolf_makes_the_27_bone_armature_at_the_cursor_as_active_object():
 
     # The rest pose is the standing pose, facing -Y, with the hips at standing height.
     heads = np.array([tuple(wolf.data.bones[n].head_local) for n in skeleton.BONE_NAMES])
-    np.testing.assert_allclose(heads, rig.rest_pose()[0], atol=1e-5)
+    np.testing.assert_allclose(heads, retarget.source_rest()[0], atol=1e-5)
     head = skeleton.BONE_INDEX["Head"]
     assert heads[head, 1] < heads[skeleton.ROOT, 1] - 0.2, "the head must be ahead of the hips along -Y"
     assert heads[skeleton.ROOT, 2] == pytest.approx(skeleton.STANDING_HIPS_HEIGHT, abs=0.05)
