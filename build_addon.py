@@ -87,12 +87,13 @@ PLATFORMS = {p.name: p for p in (
 # licence note, and the wheels are added apart. A new module of the add-on ships once it is
 # listed here; the build refuses a listed file that is missing or that imports an unlisted one.
 ADDON_FILES = (
-    "__init__.py", "action_writer.py", "bake.py", "body.py", "ground.py", "operators.py", "overlay.py", "panels.py",
-    "path_edit.py", "preferences.py", "properties.py", "rig.py", "scene.py",
+    "__init__.py", "action_writer.py", "bake.py", "body.py", "character_rig.py", "ground.py", "operators.py",
+    "overlay.py", "panels.py", "path_edit.py", "preferences.py", "properties.py", "rig.py", "scene.py",
     # The run time (DESIGN.md: no evaluation suite, plots or mocap readers; those are the trainer's).
-    "core/__init__.py", "core/__main__.py", "core/axes.py", "core/control_signal.py", "core/engine.py",
+    "core/__init__.py", "core/__main__.py", "core/axes.py", "core/bone_map.py", "core/control_signal.py",
+    "core/engine.py",
     "core/errors.py", "core/features.py", "core/ik.py", "core/io.py", "core/mann_model.py",
-    "core/model_files.py", "core/onnx_format.py", "core/postprocess.py", "core/rollout.py",
+    "core/model_files.py", "core/onnx_format.py", "core/postprocess.py", "core/retarget.py", "core/rollout.py",
     "core/rotations.py", "core/skeleton.py", "core/smoothing.py", "core/spline.py", "core/timeline.py",
 )
 # Beside the bundled model: its terms (model_files.BUNDLED_MODEL_LICENCE, which the preferences show).

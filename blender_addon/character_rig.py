@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from mathutils import Matrix
 
 from .core import bone_map as maps
 from .core import retarget
@@ -97,7 +98,7 @@ class _Probe:
         """Evaluated poses and bases (K, 4, 4) of the keyed bones with these bases set."""
         if bases is not None:
             for bone, basis in zip(self.bones, bases):
-                bone.matrix_basis = basis.T.tolist()  # mathutils takes rows
+                bone.matrix_basis = Matrix(basis.tolist())  # Matrix takes rows (a bare list would be read as columns)
         self.view_layer.update()
         poses = np.array([np.array(b.matrix) for b in self.bones])
         return poses, np.array([np.array(b.matrix_basis) for b in self.bones])
@@ -119,6 +120,16 @@ def _carries(poses: np.ndarray, bases: np.ndarray, k: int, driver: int) -> np.nd
     return np.linalg.inv(carrier) @ poses[k] @ np.linalg.inv(bases[k])
 
 
+def _rigid(matrix: np.ndarray) -> np.ndarray:
+    """The nearest rotation-and-translation matrix: Blender's float32 matrices drift from
+    orthonormal by ~1e-6, which compounds down a chain of carried bones."""
+    u, _, vt = np.linalg.svd(matrix[:3, :3])
+    out = matrix.copy()
+    out[:3, :3] = u @ vt
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
 def _drivers(states, names: list[str], size: float) -> tuple[list[int], list[np.ndarray]]:
     """For each keyed bone the keyed bone (or the armature) carrying it rigidly in every probed
     state, and the constant carry matrix (from the first, unprobed state)."""
@@ -135,7 +146,7 @@ def _drivers(states, names: list[str], size: float) -> tuple[list[int], list[np.
             raise BoneMapError(f"Bone '{name}' does not follow its keys rigidly from any mapped bone "
                                "(its constraints override or blend them); map another bone to its joint.")
         drivers.append(best)
-        carries.append(_carries(*states[0], k, best))
+        carries.append(_rigid(_carries(*states[0], k, best)))
     return drivers, carries
 
 
@@ -199,7 +210,7 @@ def target_rig(view_layer, armature, bone_map: maps.BoneMap) -> TargetRig:
     position = {k: i for i, k in enumerate(order)}
     data = armature.data.bones
     bones = tuple(KeyedBone(names[k], ROOT_SOURCE if keyed[k][0] == maps.ROOT else BONE_INDEX[keyed[k][0]],
-                            np.array(data[names[k]].matrix_local), ARMATURE if drivers[k] == ARMATURE
+                            _rigid(np.array(data[names[k]].matrix_local)), ARMATURE if drivers[k] == ARMATURE
                             else position[drivers[k]], carries[k], locating[k], data[names[k]].length)
                   for k in order)
     legs = _legs(bones, bone_map) if bone_map.leg_ik else ()

@@ -46,8 +46,8 @@ def no_character(context) -> str:
     """Why there is no active character, as a sentence."""
     obj = context.active_object
     if obj is not None and obj.type == "ARMATURE":
-        return (f"Armature '{obj.name}' is not a MANN wolf (it is missing the MANN bones and path); "
-                "add one with Add > Armature > MANN Wolf.")
+        return (f"Armature '{obj.name}' is not a MANN character yet; press Use This Rig (sidebar > MANN > Rig) "
+                "or add a wolf with Add > Armature > MANN Wolf.")
     return NO_CHARACTER
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import bpy
 
 from .core.features import STYLE_NAMES
-from .scene import active_character, control_points
+from .scene import active_character, control_points, is_character
 
 
 def main_style(point) -> str:
@@ -26,6 +26,18 @@ class MANN_UL_points(bpy.types.UIList):
             return
         row.label(text=f"{index + 1}. {point.name}", icon="EMPTY_DATA")
         row.label(text=main_style(point))
+
+
+class MANN_UL_bone_map(bpy.types.UIList):
+    """An armature's bone map (`data` is its `mann` settings): each row a MANN joint and its bone;
+    a joint on several rows maps to that chain of bones, in row order."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        armature = data.id_data
+        row = layout.row(align=True)
+        row.prop(item, "role", text="")
+        missing = bool(item.bone) and item.bone not in armature.data.bones
+        row.prop_search(item, "bone", armature.data, "bones", text="", icon="ERROR" if missing else "BONE_DATA")
 
 
 class _Panel:
@@ -107,11 +119,50 @@ class MANN_PT_points(_Panel, bpy.types.Panel):
             col.prop(point.mann_point, "styles", index=i, text=name.capitalize(), slider=True)
 
 
+class MANN_PT_rig(_Panel, bpy.types.Panel):
+    """The active armature's bone map: which of its bones stand for the MANN joints."""
+    bl_label = "Rig"
+    bl_parent_id = "MANN_PT_wolf"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "ARMATURE"
+
+    def draw(self, context):
+        layout = self.layout
+        armature = context.active_object
+        settings = armature.mann
+        if not is_character(armature):
+            layout.label(text=f"'{armature.name}' is not a MANN character yet.", icon="INFO")
+        elif not len(settings.bone_map):
+            layout.label(text="Built-in MANN wolf: no bone map needed.", icon="CHECKMARK")
+        row = layout.row()
+        row.scale_y = 1.3
+        row.operator("mann.use_rig", icon="ARMATURE_DATA")
+        row = layout.row()
+        row.template_list("MANN_UL_bone_map", "", settings, "bone_map", settings, "active_bone", rows=6)
+        col = row.column(align=True)
+        col.operator("mann.bone_map_row", icon="ADD", text="").action = "ADD"
+        col.operator("mann.bone_map_row", icon="REMOVE", text="").action = "REMOVE"
+        col.separator()
+        col.operator("mann.bone_map_row", icon="TRIA_UP", text="").action = "UP"
+        col.operator("mann.bone_map_row", icon="TRIA_DOWN", text="").action = "DOWN"
+        row = layout.row(align=True)
+        row.operator("mann.bone_map_row", icon="VIEWZOOM", text="Detect").action = "DETECT"
+        row.operator("mann.bone_map_row", icon="X", text="Clear").action = "CLEAR"
+        row = layout.row(align=True)
+        row.operator("mann.load_bone_map", icon="IMPORT", text="Load Preset")
+        row.operator("mann.save_bone_map", icon="EXPORT", text="Save Preset")
+        layout.prop(settings, "leg_ik")
+
+
 def draw_add_menu(self, context):
     self.layout.operator("mann.add_wolf", icon="OUTLINER_OB_ARMATURE")
 
 
-CLASSES = (MANN_UL_points, MANN_PT_wolf, MANN_PT_points)
+CLASSES = (MANN_UL_points, MANN_UL_bone_map, MANN_PT_wolf, MANN_PT_points, MANN_PT_rig)
 
 
 def register():

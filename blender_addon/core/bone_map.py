@@ -57,9 +57,12 @@ class BoneMap:
                 if bone in seen:
                     return f"Bone '{bone}' is mapped to both {seen[bone]} and {role}; map each bone once."
                 seen[bone] = role
+        if len(self.bones["Hips"]) != 1:
+            return f"Hips is mapped to {len(self.bones['Hips'])} bones; it takes exactly one (the body's placement)."
         chains = [r for r in REQUIRED if len(self.bones[r]) != 1]
         if self.leg_ik and chains:
-            return f"{chains[0]} is mapped to {len(self.bones[chains[0]])} bones; each leg joint takes exactly one."
+            return (f"{chains[0]} is mapped to {len(self.bones[chains[0]])} bones; with Paw IK each leg joint "
+                    "takes exactly one.")
         return None
 
     def keyed(self) -> list[tuple[str, str]]:
@@ -84,13 +87,23 @@ def _describe(roles: list[str]) -> str:
     return f"{first}{more}"
 
 
-def from_json(text: str, source: str = "the bone map") -> BoneMap:
+def _is_number(value) -> bool:
+    """A finite JSON number (not a bool; an integer of 400 digits is not a float)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
+def from_json(text: str, source: str = "The bone map") -> BoneMap:
     """A map from preset JSON; a malformed file raises BoneMapError with one sentence."""
     try:
         data = json.loads(text.lstrip("\ufeff"))
     except (json.JSONDecodeError, RecursionError, ValueError) as exc:
         raise BoneMapError(f"{source} is not valid JSON ({exc.__class__.__name__}).") from None
-    if not isinstance(data, dict) or data.get("version") != VERSION:
+    if not isinstance(data, dict) or type(data.get("version")) is not int or data["version"] != VERSION:
         raise BoneMapError(f"{source} is not a version {VERSION} MANN bone map.")
     bones, settings = data.get("bones"), data.get("settings", {})
     if not isinstance(bones, dict) or not all(
@@ -98,9 +111,8 @@ def from_json(text: str, source: str = "the bone map") -> BoneMap:
             for r, c in bones.items()):
         raise BoneMapError(f"{source}: 'bones' must map joint names to lists of bone names.")
     if not isinstance(settings, dict) or not all(
-            isinstance(b, str) and isinstance(p, dict) and all(
-                isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                for k, v in p.items())
+            isinstance(b, str) and isinstance(p, dict) and all(isinstance(k, str) and _is_number(v)
+                                                               for k, v in p.items())
             for b, p in settings.items()):
         raise BoneMapError(f"{source}: 'settings' must map bone names to {{property: number}}.")
     leg_ik = data.get("leg_ik", True)
@@ -108,9 +120,12 @@ def from_json(text: str, source: str = "the bone map") -> BoneMap:
         raise BoneMapError(f"{source}: 'leg_ik' must be true or false.")
     unknown = [r for r in bones if r not in ROLES]
     if unknown:
-        raise BoneMapError(f"{source} maps an unknown joint '{unknown[0]}'; joints are {', '.join(ROLES)}.")
+        raise BoneMapError(f"{source} maps an unknown joint '{unknown[0]}'; the joints are ROOT and the MANN "
+                           "skeleton's bone names (Hips, LeftUpLeg, ...).")
     name = data.get("name", "")
-    return BoneMap(str(name), {r: list(c) for r, c in bones.items() if c},
+    if not isinstance(name, str):
+        raise BoneMapError(f"{source}: 'name' must be text.")
+    return BoneMap(name, {r: list(c) for r, c in bones.items() if c},
                    {b: {k: float(v) for k, v in p.items()} for b, p in settings.items()}, leg_ik)
 
 
@@ -119,7 +134,9 @@ def load(path) -> BoneMap:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise BoneMapError(f"Cannot read the bone map '{path}': {exc.strerror or exc.__class__.__name__}.") from None
+        reason = getattr(exc, "strerror", None) or ("it is not UTF-8 text" if isinstance(exc, UnicodeDecodeError)
+                                                     else exc.__class__.__name__)
+        raise BoneMapError(f"Cannot read the bone map '{path}': {reason}.") from None
     return from_json(text, f"'{path.name}'")
 
 

@@ -28,6 +28,10 @@ def enable_rigify():
     addon_utils.enable(RIGIFY, default_set=True)
 
 
+def disable_rigify():
+    addon_utils.disable(RIGIFY, default_set=True)
+
+
 def _new_armature(name: str):
     data = bpy.data.armatures.new(name)
     obj = bpy.data.objects.new(name, data)
@@ -63,7 +67,7 @@ def generated_wolf_rig():
     assert bpy.ops.pose.rigify_generate() == {"FINISHED"}
     rig = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o is not metarig and "rig_id" in o.data)
     bpy.data.objects.remove(metarig)
-    for other in bpy.context.view_layer.objects:
+    for other in bpy.context.scene.objects:
         other.select_set(False)
     bpy.context.view_layer.objects.active = rig
     rig.select_set(True)

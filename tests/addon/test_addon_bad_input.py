@@ -114,7 +114,7 @@ def test_an_armature_missing_bones():
     bpy.ops.object.mode_set(mode="EDIT")
     wolf.data.edit_bones.remove(wolf.data.edit_bones["Tail1"])
     bpy.ops.object.mode_set(mode="OBJECT")
-    assert_bake_refused("Tail1", "missing")
+    assert_bake_refused("Tail1", "no bone")
 
 
 def test_an_armature_that_is_not_a_wolf():
@@ -122,7 +122,7 @@ def test_an_armature_that_is_not_a_wolf():
     obj = bpy.data.objects.new("Other", data)
     bpy.context.scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj
-    assert_bake_refused("Other", "missing")
+    assert_bake_refused("Other", "not a MANN character")
 
 
 def test_the_report_sentences_read_well():
