@@ -9,7 +9,7 @@ VENV45 := .venv-bpy45
 PY45 := $(VENV45)/bin/python
 STAMP45 := $(VENV45)/.installed
 
-.PHONY: demo test test-core test-blender test-blender-4.5 bench bench-bake quality system-deps clean
+.PHONY: demo test test-core test-blender test-blender-4.5 bench bench-bake bench-rig quality system-deps clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -55,6 +55,9 @@ bench: $(STAMP)
 
 bench-bake: $(STAMP) system-deps
 	$(PY) tests/run_in_blender.py --bench
+
+bench-rig: $(STAMP) system-deps
+	$(PY) tests/addon/bench_rig.py
 
 # The motion-quality suite (a development tool of the trainer, not shipped): out/report/index.md.
 quality: $(STAMP)
