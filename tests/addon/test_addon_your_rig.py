@@ -313,3 +313,51 @@ def test_the_rigify_wolf_rig_is_keyed_on_its_fk_and_torso_controls(shipped_model
     for (bone, key), value in before.items():
         assert rig.pose.bones[bone][key] == value
     assert tuple(rig.pose.bones["torso"].location) == torso_before
+
+
+# --- Everything of "Safe in an animator's real scene" on a user's rig ---------------------------
+
+def rig_heads(rig, frames) -> np.ndarray:
+    """World heads (F, B, 3) of the rig's mapped bones."""
+    return rh.evaluated_points(rig, [row.bone for row in rig.mann.bone_map], frames, tails=False)
+
+
+def test_a_rig_at_scale_2_makes_the_same_motion_twice_as_large():
+    rig = make_character(rh.basic_quadruped())
+    frames = range(1, 60, 6)
+    assert bpy.ops.mann.bake() == {"FINISHED"}
+    unit = rig_heads(rig, frames)
+    rig.scale = (2.0, 2.0, 2.0)
+    for point in rig.mann.points:
+        point.object.location = tuple(2.0 * np.array(point.object.location))
+    assert bpy.ops.mann.bake() == {"FINISHED"}
+    np.testing.assert_allclose(rig_heads(rig, frames), 2.0 * unit, atol=2e-3)
+
+
+def test_a_rig_in_nla_tweak_mode_is_refused():
+    rig = make_character(rh.basic_quadruped())
+    own = bpy.data.actions.new("Own")
+    animation = rig.animation_data_create()
+    track = animation.nla_tracks.new()
+    strip = track.strips.new("own", 1, own)
+    track.select = strip.select = True
+    animation.use_tweak_mode = True
+    before = scene_state()
+    assert "tweak mode" in operator_error(bpy.ops.mann.bake)
+    assert "tweak mode" in operator_error(bpy.ops.mann.use_rig)
+    assert scene_state() == before
+
+
+def test_a_copied_rig_gets_its_own_path_and_bakes_alone():
+    rig = make_character(rh.basic_quadruped())
+    for obj in bpy.context.scene.objects:
+        obj.select_set(False)
+    rig.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.duplicate_move(TRANSFORM_OT_translate={"value": (3.0, 0.0, 0.0)})
+    copy = bpy.context.active_object
+    assert copy != rig and copy.mann.is_character and len(copy.mann.bone_map) == len(rig.mann.bone_map)
+    assert bpy.ops.mann.bake() == {"FINISHED"}
+    mine = {p.object for p in copy.mann.points}
+    assert mine and not mine & {p.object for p in rig.mann.points}
+    assert copy.mann.baked_action is not None and rig.mann.baked_action is None
