@@ -1,4 +1,5 @@
-"""The user interface: View3D > Sidebar > MANN, and Add > Armature > MANN Wolf."""
+"""The user interface: View3D > Sidebar > MANN, Add > Armature > MANN Wolf, and Use This Rig in an
+armature's right-click menu."""
 from __future__ import annotations
 
 import bpy
@@ -162,6 +163,14 @@ def draw_add_menu(self, context):
     self.layout.operator("mann.add_wolf", icon="OUTLINER_OB_ARMATURE")
 
 
+def draw_object_menu(self, context):
+    """Use This Rig in the viewport's right-click menu of an armature that is not a character yet."""
+    obj = context.active_object
+    if obj is not None and obj.type == "ARMATURE" and not is_character(obj):
+        self.layout.separator()
+        self.layout.operator("mann.use_rig", icon="ARMATURE_DATA")
+
+
 CLASSES = (MANN_UL_points, MANN_UL_bone_map, MANN_PT_wolf, MANN_PT_points, MANN_PT_rig)
 
 
@@ -169,9 +178,11 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.VIEW3D_MT_armature_add.append(draw_add_menu)
+    bpy.types.VIEW3D_MT_object_context_menu.append(draw_object_menu)
 
 
 def unregister():
+    bpy.types.VIEW3D_MT_object_context_menu.remove(draw_object_menu)
     bpy.types.VIEW3D_MT_armature_add.remove(draw_add_menu)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

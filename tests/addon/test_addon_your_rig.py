@@ -361,3 +361,12 @@ def test_a_copied_rig_gets_its_own_path_and_bakes_alone():
     mine = {p.object for p in copy.mann.points}
     assert mine and not mine & {p.object for p in rig.mann.points}
     assert copy.mann.baked_action is not None and rig.mann.baked_action is None
+
+
+def test_use_this_rig_is_in_an_armatures_right_click_menu():
+    rig = rh.basic_quadruped()
+    draw = panels.draw_object_menu
+    assert (bpy.types.VIEW3D_MT_object_context_menu, draw) in h.appended_draw_functions()
+    assert "mann.use_rig" in h.draw_appended(bpy.types.VIEW3D_MT_object_context_menu, draw).operators()
+    assert bpy.ops.mann.use_rig() == {"FINISHED"} and rig.mann.is_character
+    assert not h.draw_appended(bpy.types.VIEW3D_MT_object_context_menu, draw).operators()
