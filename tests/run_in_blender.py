@@ -68,4 +68,12 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    as_script = "bpy" not in sys.modules  # the bpy module, not a Blender binary running this script
+    status = main()
+    if as_script:
+        # The bpy module's exit teardown can deadlock (bpy 4.5: its delayed file-close thread still
+        # waits on the condition variable its global state destroys); pytest is done, so skip it.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)
