@@ -20,6 +20,7 @@ from .core import bone_map as maps
 from .core import retarget
 from .core.errors import BoneMapError
 from .core.retarget import ARMATURE, ROOT_SOURCE, KeyedBone, Leg, TargetRig
+from .core.rotations import axis_angle_matrix
 from .core.skeleton import BONE_INDEX
 from .scene import SceneError, baking_problem
 
@@ -69,13 +70,6 @@ def _depth(bone) -> int:
     while bone.parent is not None:
         bone, depth = bone.parent, depth + 1
     return depth
-
-
-def _rotation(angle: float, rng) -> np.ndarray:
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
 class _Probe:
@@ -200,7 +194,7 @@ def target_rig(view_layer, armature, bone_map: maps.BoneMap) -> TargetRig:
             bases = states[0][1].copy()
             for k in range(len(names)):
                 turn = np.eye(4)
-                turn[:3, :3] = _rotation(_PROBE_ANGLE, rng)
+                turn[:3, :3] = axis_angle_matrix(rng.normal(size=3), _PROBE_ANGLE)
                 if locating[k]:
                     turn[:3, 3] = rng.uniform(-1, 1, 3) * _PROBE_SHIFT * size
                 bases[k] = bases[k] @ turn
@@ -240,12 +234,13 @@ def use_rig(view_layer, armature) -> str:
     problem = baking_problem(armature)
     if problem:
         raise SceneError(problem)
-    bone_map = editor_map(armature) or maps.detect(armature.data.bones.keys())
+    edited = editor_map(armature)
+    bone_map = edited or maps.detect(armature.data.bones.keys())
     if bone_map is None:
         raise BoneMapError(f"'{armature.name}' is not a rig the add-on recognises (the MANN wolf, a Rigify wolf rig "
                            "or a Rigify quadruped meta-rig); map its hips and legs under Bone Map first.")
     target = target_rig(view_layer, armature, bone_map)
-    if editor_map(armature) is None and bone_map is not maps.BUILT_IN:  # the built-in wolf needs no rows
+    if edited is None and bone_map is not maps.BUILT_IN:  # the built-in wolf needs no rows
         store_map(armature, bone_map)
     settings = armature.mann
     settings.is_character = True

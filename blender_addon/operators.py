@@ -303,13 +303,17 @@ class MANN_OT_snap_to_ground(_EditablePoll, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MANN_OT_export_path(_CharacterPoll, bpy.types.Operator, ExportHelper):
-    """Write the active wolf's control points to a path.json file"""
-    bl_idname = "mann.export_path"
-    bl_label = "Export Path"
+class _JsonFile:
+    """The file browser's settings of operators that read or write a JSON file."""
     filename_ext = ".json"
     filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+
+class MANN_OT_export_path(_CharacterPoll, _JsonFile, bpy.types.Operator, ExportHelper):
+    """Write the active wolf's control points to a path.json file"""
+    bl_idname = "mann.export_path"
+    bl_label = "Export Path"
 
     @reports_errors
     def execute(self, context):
@@ -318,14 +322,11 @@ class MANN_OT_export_path(_CharacterPoll, bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
-class MANN_OT_import_path(_EditablePoll, bpy.types.Operator, ImportHelper):
+class MANN_OT_import_path(_EditablePoll, _JsonFile, bpy.types.Operator, ImportHelper):
     """Replace the active wolf's control points with those of a path.json file"""
     bl_idname = "mann.import_path"
     bl_label = "Import Path"
     bl_options = {"REGISTER", "UNDO"}
-    filename_ext = ".json"
-    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
-    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     @reports_errors
     def execute(self, context):
@@ -335,16 +336,20 @@ class MANN_OT_import_path(_EditablePoll, bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
+def _armature_problem(context) -> str | None:
+    """Why the add-on cannot work on the active object as an armature (a sentence), or None."""
+    obj = context.active_object
+    if obj is None or obj.type != "ARMATURE":
+        return "Select an armature first."
+    return editing_problem(obj)
+
+
 class _ArmaturePoll:
     """Poll for operators on the active armature (a character or not yet)."""
 
     @classmethod
     def poll(cls, context):
-        obj = context.active_object
-        if obj is None or obj.type != "ARMATURE":
-            cls.poll_message_set("Select an armature first.")
-            return False
-        problem = editing_problem(obj)
+        problem = _armature_problem(context)
         if problem:
             cls.poll_message_set(problem)
             return False
@@ -352,13 +357,10 @@ class _ArmaturePoll:
 
 
 def _active_armature(context):
-    obj = context.active_object
-    if obj is None or obj.type != "ARMATURE":
-        raise SceneError("Select an armature first.")
-    problem = editing_problem(obj)
+    problem = _armature_problem(context)
     if problem:
         raise SceneError(problem)
-    return obj
+    return context.active_object
 
 
 class MANN_OT_use_rig(_ArmaturePoll, bpy.types.Operator):
@@ -421,13 +423,10 @@ class MANN_OT_bone_map_row(_ArmaturePoll, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MANN_OT_save_bone_map(_ArmaturePoll, bpy.types.Operator, ExportHelper):
+class MANN_OT_save_bone_map(_ArmaturePoll, _JsonFile, bpy.types.Operator, ExportHelper):
     """Save the active armature's bone map as a JSON preset"""
     bl_idname = "mann.save_bone_map"
     bl_label = "Save Bone Map"
-    filename_ext = ".json"
-    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
-    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     @reports_errors
     def execute(self, context):
@@ -439,14 +438,11 @@ class MANN_OT_save_bone_map(_ArmaturePoll, bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
-class MANN_OT_load_bone_map(_ArmaturePoll, bpy.types.Operator, ImportHelper):
+class MANN_OT_load_bone_map(_ArmaturePoll, _JsonFile, bpy.types.Operator, ImportHelper):
     """Replace the active armature's bone map with a JSON preset"""
     bl_idname = "mann.load_bone_map"
     bl_label = "Load Bone Map"
     bl_options = {"REGISTER", "UNDO"}
-    filename_ext = ".json"
-    filepath: StringProperty(name="File Path", subtype="FILE_PATH", options={"SKIP_SAVE"} | BLEND_RELATIVE)
-    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     @reports_errors
     def execute(self, context):
