@@ -137,6 +137,35 @@ def test_foot_sliding_of_a_gliding_wolf_counts_only_locomotion():
     assert binned.counts[0] == result.locomotion.sum() and binned.mean[0] == pytest.approx(result.total, rel=1e-6)
 
 
+def test_a_paw_stands_while_it_is_slow_and_low_and_is_binned_by_speed():
+    frames = 120
+    sites = np.zeros((frames, 2, 3))
+    # Paw 0 stands for the first half, then swings: 1 m/s forward at 6 cm up.
+    sites[60:, 0, 0] = np.arange(1, 61) / FPS
+    sites[60:, 0, 2] = 0.06
+    # Paw 1 creeps at 0.2 m/s (standing, by the speed) but hovers 6 cm up from frame 30 on.
+    sites[:, 1, 0] = np.arange(frames) * 0.2 / FPS
+    sites[30:, 1, 2] = 0.06
+    standing = motion_metrics.planted(sites, FPS, sites[..., 2])
+    assert standing[:60, 0].all() and not standing[61:, 0].any()
+    assert standing[:30, 1].all() and not standing[30:, 1].any()
+
+    speed = np.where(np.arange(frames) < 60, 1.5, 2.5)  # a walk, then a trot
+    share = motion_metrics.planted_by_speed(standing, speed)
+    walk, trot = motion_metrics.GAIT_BINS["walk"], motion_metrics.GAIT_BINS["trot"]
+    assert motion_metrics.SPEED_BINS[walk:trot + 2] == (1.2, 2.0, 2.8)
+    assert share.counts[walk] == 60 and share.counts[trot] == 60 and share.counts.sum() == frames
+    np.testing.assert_allclose(share.share[walk], [1.0, 0.5])
+    np.testing.assert_allclose(share.share[trot], [0.0, 0.0])
+    assert np.isnan(share.share[0]).all()  # no frames in the slowest bin
+    merged = motion_metrics.merge_planted([share, motion_metrics.planted_by_speed(np.ones((60, 2), bool),
+                                                                                 np.full(60, 1.5))])
+    np.testing.assert_allclose(merged.share[walk], [1.0, 0.75])
+    np.testing.assert_allclose(share.ratio(merged)[walk], [1.0, 0.5 / 0.75])
+    # Below the first bin's edge (standing about) nothing counts.
+    assert motion_metrics.planted_by_speed(standing, np.zeros(frames)).counts.sum() == 0
+
+
 def test_turning_speed_of_a_circle():
     radius, points = 2.0, 24
     angle = 2 * np.pi * np.arange(points + 1) / points

@@ -55,12 +55,22 @@ def test_the_suite_runs_and_writes_a_report(stand_in_model, tmp_path):
     for check in results.checks:
         assert f"`{check.id}`" in text
     assert "STAND-IN" in text and "Closing notes" in text
-    for png in ("tau_rho_grid.png", "sliding_vs_turning.png", "top_view.png", "contact_sheet.png", "hill.png"):
+    assert "## Planted paws" in text and "BVH files are absent" in text
+    for png in ("tau_rho_grid.png", "sliding_vs_turning.png", "planted_vs_speed.png", "top_view.png",
+                "contact_sheet.png", "hill.png"):
         assert (tmp_path / "report" / png).stat().st_size > 1000, png
         assert f"]({png})" in text
     data = json.loads((tmp_path / "report" / "results.json").read_text())
     assert [c["id"] for c in data["checks"]] == quality.check_ids(quick=True)
     assert set(data["cases"]) == {c.name for c in quality.suite()}
+    planted = data["planted_by_speed"]
+    assert sum(planted["network"]["frames"]) > 0 and len(planted["network"]["share"]) == len(planted["speed_bins"])
+    # Beside a mocap reference, the walk and trot ratios are stated.
+    bins = len(planted["speed_bins"])
+    results.mocap = {"speed_bins": planted["speed_bins"], "planted_frames": [100] * bins,
+                     "planted_share": [[0.25] * 4] * bins}
+    lines = "\n".join(quality._planted_lines(results, {}))
+    assert "At walk speeds (1.2-2 m/s)" in lines and "At trot speeds (2-2.8 m/s)" in lines and "(100 frames)" in lines
 
 
 def test_checks_state_the_margin():
@@ -93,6 +103,9 @@ def test_the_mocap_reference(tmp_path):
     # shared/data/README.md: "about 0.15 m/s over frames where the root moves faster than 0.3 m/s".
     assert 0.1 < reference["foot_sliding"] < 0.25
     assert reference["jitter"] > 0 and reference["locomotion_frames"] > 10_000
+    # The real dog plants each paw on about 0.26-0.34 of the walking frames, 0.10-0.21 trotting.
+    walk, trot = quality.mocap_planted(reference).share[list(quality.motion_metrics.GAIT_BINS.values())]
+    assert np.all((0.15 < walk) & (walk < 0.5)) and np.all((0.05 < trot) & (trot < 0.35)), reference["planted_share"]
     # Only scalars, cached outside the repository, and read back the second time.
     cached = list(tmp_path.glob("mocap_reference_*.json"))
     assert len(cached) == 1 and quality.mocap_reference(directory, cache_dir=tmp_path) == reference

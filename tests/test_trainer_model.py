@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
-from blender_addon.core.features import (CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,  # noqa: E402
+from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,  # noqa: E402
                                          INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
                                          STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
                                          output_quantities)
@@ -28,8 +28,10 @@ from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError, 
 from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
-from trainer.train import (carry_matrix, fed_back_input, load_checkpoint,  # noqa: E402
-                           model_from_checkpoint, normalisation, rollout_starts, train)
+from trainer.motion_metrics import PLANTED_SPEED  # noqa: E402
+from trainer.train import (STANCE_HEIGHT_UNIT, carry_matrix, fed_back_input, load_checkpoint,  # noqa: E402
+                           model_from_checkpoint, normalisation, rollout_starts, stance_error, stance_targets,
+                           train)
 
 GROUPS = 6
 
@@ -579,3 +581,53 @@ def test_per_quantity_carry_and_loss_weights(dataset, tmp_path):
             tiny_config(**bad)
         assert one_sentence(error.value)
 
+
+
+def test_fine_tuning_can_start_from_a_model_file(trained, dataset, tmp_path):
+    out, _ = trained
+    model_file = tmp_path / "shipped.onnx"
+    export(out / "last.pt", model_file, trained_on="synthetic test rows", license="test")
+    source = load_checkpoint(out / "last.pt")["model"]
+    train(tiny_config(carry_forward=1.0, epochs=1, learning_rate=1e-9, weight_decay=0.0, init_from=str(model_file)),
+          dataset, tmp_path / "tuned", resume=False)
+    tuned = load_checkpoint(tmp_path / "tuned" / "last.pt")["model"]
+    for name in ("expert0_w", "gate2_w", "expert2_w", "expert2_b"):
+        assert torch.allclose(tuned[name], source[name], atol=1e-5)
+    (tmp_path / "broken.onnx").write_bytes(b"not a model")
+    with pytest.raises(CheckpointError) as broken:
+        train(tiny_config(carry_forward=1.0, epochs=1, init_from=str(tmp_path / "broken.onnx")), dataset,
+              tmp_path / "bad", resume=False)
+    assert one_sentence(broken.value) and "broken.onnx" in str(broken.value)
+
+
+def _paws_at(rows: int, height: float, speed: float) -> np.ndarray:
+    """Raw outputs (rows, 367) with every paw end site at `height`, moving at `speed` along x."""
+    y = np.zeros((rows, OUTPUT_DIM), np.float32)
+    for site in CONTACT_SITES:
+        column = OUTPUT.bones.start + BONE_WIDTH * BONE_INDEX[site]
+        y[:, column + 1], y[:, column + 9] = height, speed
+    return y
+
+
+def test_the_stance_loss_holds_standing_paws_still_at_their_height():
+    data = np.concatenate([_paws_at(3, 0.02, 0.1), _paws_at(1, 0.02, 0.5), _paws_at(1, 0.08, 0.0)])
+    standing, height = stance_targets(data)
+    assert standing[:, 0].tolist() == [1, 1, 1, 0, 0]  # too fast, too high
+    np.testing.assert_allclose(height, np.broadcast_to([[0.02]] * 4 + [[0.08]], (5, 4)), rtol=1e-6)
+    standing, height = torch.from_numpy(standing), torch.from_numpy(height)
+    assert stance_error(torch.from_numpy(_paws_at(5, 0.02, 0.0)), standing, height).item() == pytest.approx(0.0, abs=1e-7)
+    # Every standing paw (3 of 5 rows) predicted gliding at PLANTED_SPEED and one unit too high: 2 each.
+    gliding = torch.from_numpy(_paws_at(5, 0.02 + STANCE_HEIGHT_UNIT, PLANTED_SPEED))
+    assert stance_error(gliding, standing, height).item() == pytest.approx(2 * 3 / 5, rel=1e-5)
+
+
+def test_training_with_the_stance_loss(tmp_path):
+    dataset = write_sequence_dataset(tmp_path / "seq.npz")
+    runs = {}
+    for weight in (0.0, 1.0):
+        train(tiny_config(carry_forward=1.0, rollout_steps=4, epochs=2, stance_loss=weight), dataset,
+              tmp_path / f"run{weight}", resume=False)
+        runs[weight] = load_checkpoint(tmp_path / f"run{weight}" / "last.pt")
+    assert math.isfinite(runs[1.0]["train_loss"]) and runs[1.0]["train_loss"] != runs[0.0]["train_loss"]
+    with pytest.raises(ConfigError):
+        tiny_config(stance_loss=-1.0).validate()

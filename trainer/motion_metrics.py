@@ -10,6 +10,8 @@ so the quality suite (trainer.quality), the tests and anyone else measure the sa
 - `foot_sliding`: the thesis's metric (REFERENCE_IMPL.md §7), per paw and summed, over
   locomotion frames, and `sliding_by_turning` bins it by turning speed (thesis Fig. 5.2);
 - `style_checks`: DESIGN.md "Quality": each requested style is visibly performed;
+- `planted_by_speed`: the share of frames each paw stands, by the root's speed (the network's
+  own footfalls against the real dog's);
 - `jitter`: mean squared joint acceleration; `bone_length_error`: rigidity of the skeleton.
 
 Heights are above the ground: a height function h(x, y) -> z where given, else the root's own
@@ -269,6 +271,62 @@ def merge_bins(parts: list[BinnedSliding]) -> BinnedSliding:
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
     return BinnedSliding(parts[0].edges, counts, mean)
+
+
+# --- planted paws ------------------------------------------------------------------------------
+
+PLANTED_SPEED = 0.25   # m/s: a paw end site slower than this over the ground ...
+PLANTED_HEIGHT = 0.05  # m: ... and lower than this above it stands (the mocap's standing paw sites: 95 % under 4.1 cm)
+SPEED_BINS = (0.3, 1.2, 2.0, 2.8, 4.0, np.inf)  # m/s of the root: slow walk, walk, trot, fast trot, canter
+GAIT_BINS = {"walk": 1, "trot": 2}  # the bins of SPEED_BINS the issue's goals name
+
+
+def planted(sites: np.ndarray, fps: float, heights: np.ndarray) -> np.ndarray:
+    """(F, S) bool: the paw end sites (F, S, 3, Blender positions; heights (F, S) above the
+    ground) that stand: slower than PLANTED_SPEED over the ground (backward differences, frame 0
+    copies frame 1) and lower than PLANTED_HEIGHT. A paw hovering a few centimetres up does not."""
+    v = np.linalg.norm(np.diff(sites[..., :2], axis=0), axis=-1) * fps
+    v = np.concatenate([v[:1], v]) if len(v) else np.zeros(heights.shape)
+    return (v < PLANTED_SPEED) & (heights < PLANTED_HEIGHT)
+
+
+@dataclass
+class PlantedShare:
+    edges: tuple             # m/s root speed bin edges
+    counts: np.ndarray       # (B,) frames per bin
+    share: np.ndarray        # (B, 4) share of the bin's frames each paw stands (NaN where empty)
+
+    def ratio(self, reference: "PlantedShare") -> np.ndarray:
+        """(B, 4) each paw's planted share per bin over the reference's."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.share / reference.share
+
+
+def planted_by_speed(standing: np.ndarray, speed: np.ndarray, edges=SPEED_BINS) -> PlantedShare:
+    """Share of frames each paw stands (`planted`, (F, 4)), binned by root speed (F,) in m/s;
+    frames slower than the first edge are left out."""
+    edges = tuple(edges)
+    which = np.digitize(speed, edges) - 1  # -1: below the first edge
+    counts = np.array([np.sum(which == b) for b in range(len(edges) - 1)])
+    share = np.array([standing[which == b].mean(axis=0) if c else np.full(standing.shape[1], np.nan)
+                      for b, c in enumerate(counts)])
+    return PlantedShare(edges, counts, share)
+
+
+def motion_planted_by_speed(motion, ground_height=None) -> PlantedShare:
+    """`planted_by_speed` of a Motion's four paws by its root's speed."""
+    sites = motion.positions[:, PAW_SITES]
+    return planted_by_speed(planted(sites, motion.fps, heights_above_ground(sites, motion.root_position, ground_height)),
+                            root_speed(motion))
+
+
+def merge_planted(parts: list[PlantedShare]) -> PlantedShare:
+    """Frame-weighted merge of several motions' planted shares (same edges)."""
+    counts = np.sum([p.counts for p in parts], axis=0)
+    sums = np.sum([np.nan_to_num(p.share) * p.counts[:, None] for p in parts], axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], np.nan)
+    return PlantedShare(parts[0].edges, counts, share)
 
 
 # --- smoothness and rigidity -------------------------------------------------------------------

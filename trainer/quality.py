@@ -208,6 +208,8 @@ class CaseResult:
     bone_error: float
     penetration_raw: float          # m: mean depth of paws below the ground, over frames and paws
     penetration: float
+    planted_raw: motion_metrics.PlantedShare  # the paws' planted share by speed, the network alone
+    planted: motion_metrics.PlantedShare      # ... and with post-processing
 
 
 @dataclass
@@ -266,7 +268,9 @@ def measure_case(case: Case, raw) -> CaseResult:
                       jitter_raw=motion_metrics.jitter(raw.positions, raw.fps), jitter=motion_metrics.jitter(processed.positions, processed.fps),
                       bone_error=motion_metrics.bone_length_error(processed.positions),
                       penetration_raw=_penetration(raw, case.ground_height),
-                      penetration=_penetration(processed, case.ground_height))
+                      penetration=_penetration(processed, case.ground_height),
+                      planted_raw=motion_metrics.motion_planted_by_speed(raw, case.ground_height),
+                      planted=motion_metrics.motion_planted_by_speed(processed, case.ground_height))
 
 
 def run_suite(engine, quick: bool = False, mocap: dict | None | str = "auto", progress=None) -> Results:
@@ -393,12 +397,14 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
     if not files:
         return None
     key = hashlib.sha1(json.dumps([[f.name, f.stat().st_size, int(f.stat().st_mtime)] for f in files]
-                                  + [motion_metrics.TURN_BINS[:-1], motion_metrics.SLIDING_HEIGHT, 2]).encode()).hexdigest()[:16]
+                                  + [motion_metrics.TURN_BINS[:-1], motion_metrics.SLIDING_HEIGHT, 3,
+                                     motion_metrics.SPEED_BINS[:-1], motion_metrics.PLANTED_SPEED,
+                                     motion_metrics.PLANTED_HEIGHT]).encode()).hexdigest()[:16]
     cache = Path(cache_dir or Path(tempfile.gettempdir()) / "mann_authoring") / f"mocap_reference_{key}.json"
     if cache.exists():
         return json.loads(cache.read_text())
     frames = sliding_sum = jitter_sum = jitter_frames = 0.0
-    parts = []
+    parts, planted = [], []
     for f in files:
         clip = bvh.read_bvh(f)
         positions = clip.positions - labels.style_features(clip).ground[:, None, None] * np.array([0.0, 1.0, 0.0])
@@ -418,12 +424,16 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
         jitter_frames += len(energy)
         turning = motion_metrics._turning(motion_metrics._smooth(facing_b, motion_metrics.TURN_SMOOTHING * FPS), FPS)
         parts.append(motion_metrics.sliding_by_turning(summed, turning, moving))
+        planted.append(motion_metrics.planted_by_speed(motion_metrics.planted(sites, FPS, sites[..., 2]), speed))
     binned = motion_metrics.merge_bins(parts)
+    standing = motion_metrics.merge_planted(planted)
     reference = {"clips": len(files), "locomotion_frames": int(frames),
                  "foot_sliding": float(sliding_sum / max(frames, 1)), "jitter": float(jitter_sum / max(jitter_frames, 1)),
                  "turn_bins": [float(e) for e in binned.edges[:-1]],
                  "sliding_by_turning": [None if not np.isfinite(v) else float(v) for v in binned.mean],
-                 "frames_by_turning": [int(c) for c in binned.counts]}
+                 "frames_by_turning": [int(c) for c in binned.counts],
+                 "speed_bins": [float(e) for e in standing.edges[:-1]], "planted_frames": [int(c) for c in standing.counts],
+                 "planted_share": [[None if not np.isfinite(v) else float(v) for v in row] for row in standing.share]}
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(reference))
     return reference
@@ -467,7 +477,27 @@ def results_json(results: Results) -> dict:
             "checks": [{**asdict(c), "passed": c.passed, "margin": c.margin} for c in results.checks],
             "cases": cases, "grid": {"values": list(results.grid_values), "mean_path_deviation_m": results.grid.tolist(),
                                      "cases": list(GRID_CASES)},
+            "planted_by_speed": {"speed_bins": [float(e) for e in motion_metrics.SPEED_BINS[:-1]],
+                                 **{name: {"frames": p.counts.tolist(),
+                                           "share": [[None if not np.isfinite(v) else float(v) for v in row]
+                                                     for row in p.share]}
+                                    for name, p in (("network", suite_planted(results, False)),
+                                                    ("post_processed", suite_planted(results, True)))}},
             "mocap": results.mocap, "stability": results.stability, "seconds": results.seconds}
+
+
+def suite_planted(results: Results, processed: bool) -> motion_metrics.PlantedShare:
+    """The flat paths' planted shares by speed, merged: with post-processing or the network alone."""
+    return motion_metrics.merge_planted([r.planted if processed else r.planted_raw for r in results.cases
+                                         if r.case.flat])
+
+
+def mocap_planted(mocap: dict | None) -> motion_metrics.PlantedShare | None:
+    """The mocap reference's planted shares by speed, where it has them."""
+    if not mocap or "planted_share" not in mocap:
+        return None
+    share = np.array([[np.nan if v is None else v for v in row] for row in mocap["planted_share"]])
+    return motion_metrics.PlantedShare(tuple(mocap["speed_bins"]) + (np.inf,), np.array(mocap["planted_frames"]), share)
 
 
 def _suite_sliding(results: Results, processed: bool) -> motion_metrics.BinnedSliding:
@@ -518,6 +548,7 @@ def write_report(results: Results, out: str | os.PathLike) -> Path:
     (out / "results.json").write_text(json.dumps(results_json(results), indent=1))
     plots = {"grid": _plot_grid(results, out / "tau_rho_grid.png"),
              "sliding": _plot_sliding(results, out / "sliding_vs_turning.png"),
+             "planted": _plot_planted(results, out / "planted_vs_speed.png"),
              "paths": _plot_paths(results, out / "top_view.png"),
              "sheet": _plot_contact_sheet(results, out / "contact_sheet.png"),
              "hill": _plot_hill(results, out / "hill.png")}
@@ -576,6 +607,7 @@ def _markdown(results: Results, plots: dict) -> str:
                      f"{r.penetration_raw * 1000:.1f} / {r.penetration * 1000:.1f} mm |")
     if "sliding" in plots:
         lines += ["", f"![sliding vs turning]({plots['sliding']})"]
+    lines += _planted_lines(results, plots)
     if "hill" in plots:
         lines += ["", "The hill: the body follows the terrain under it with post-processing (the network knows flat "
                   "ground only; without post-processing the body rides at the path's height).", "",
@@ -656,6 +688,58 @@ def _plot_sliding(results: Results, path: Path) -> Path:
     ax.set_ylabel("foot sliding (m/s, 4 paws)")
     ax.legend(fontsize=8)
     ax.set_title("Foot sliding during locomotion (flat paths)")
+    return _save(fig, path, dpi=110)
+
+
+def _speed_labels(edges) -> list[str]:
+    return [f"{edges[i]:g}-{edges[i + 1]:g}" if np.isfinite(edges[i + 1]) else f">{edges[i]:g}"
+            for i in range(len(edges) - 1)]
+
+
+def _planted_lines(results: Results, plots: dict) -> list[str]:
+    raw, processed, mocap = suite_planted(results, False), suite_planted(results, True), mocap_planted(results.mocap)
+    lines = ["", "## Planted paws (the network's own footfalls)", "",
+             f"Share of frames each paw stands (slower than {motion_metrics.PLANTED_SPEED} m/s over the ground and lower "
+             f"than {motion_metrics.PLANTED_HEIGHT * 100:.0f} cm above it), by the root's speed, on the flat "
+             "paths: the network alone, with post-processing, and the real mocap"
+             + ("." if mocap else " (not here: the BVH files are absent)."), "",
+             "| root speed (m/s) | frames | network alone: " + " / ".join(skeleton.CONTACT_SITES)
+             + " | with post-processing | mocap |", "|---|---|---|---|---|"]
+
+    def shares(p, b):
+        return " / ".join("-" if not np.isfinite(v) else f"{v:.2f}" for v in p.share[b])
+    for b, label in enumerate(_speed_labels(raw.edges)):
+        lines.append(f"| {label} | {raw.counts[b]} | {shares(raw, b)} | {shares(processed, b)} | "
+                     f"{shares(mocap, b) + f' ({mocap.counts[b]} frames)' if mocap else '-'} |")
+    if mocap:
+        ratios, post = raw.ratio(mocap), processed.ratio(mocap)
+        for gait, b in motion_metrics.GAIT_BINS.items():
+            lines += ["", f"At {gait} speeds ({_speed_labels(raw.edges)[b]} m/s) the network alone plants each paw "
+                      + " / ".join(f"{v:.2f}" for v in ratios[b]) + " times as often as the real dog ("
+                      + " / ".join(f"{v:.2f}" for v in post[b]) + " with post-processing)."]
+    if "planted" in plots:
+        lines += ["", f"![planted share vs speed]({plots['planted']})"]
+    return lines
+
+
+def _plot_planted(results: Results, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+    raw, processed, mocap = suite_planted(results, False), suite_planted(results, True), mocap_planted(results.mocap)
+    labels = _speed_labels(raw.edges)
+    x = np.arange(len(labels))
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
+    for ax, (title, paws) in zip(axs, (("front paws", [0, 1]), ("hind paws", [2, 3]))):
+        for p, style, label in ((raw, "o--", "network only"), (processed, "s:", "with post-processing"),
+                                (mocap, "k.-", "real mocap")):
+            if p is not None:
+                ax.plot(x, p.share[:, paws].mean(axis=1), style, label=label)
+        ax.set_xticks(x, labels)
+        ax.set_xlabel("root speed (m/s)")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axs[0].set_ylabel("share of frames planted")
+    axs[0].legend(fontsize=8)
+    fig.suptitle("Planted paws by speed (flat paths)")
     return _save(fig, path, dpi=110)
 
 

@@ -30,12 +30,16 @@ import torch.distributed as torch_dist
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from blender_addon.core.features import (INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
+from blender_addon.core.errors import MannError
+from blender_addon.core.features import (BONE_WIDTH, INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
+from blender_addon.core.mann_model import read_mann_weights
+from blender_addon.core.skeleton import BONE_NAMES, CONTACT_SITES
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError
-from .model import MANN
+from .model import MANN, from_mann_weights
+from .motion_metrics import PLANTED_HEIGHT, PLANTED_SPEED
 
 CHECKPOINT_FORMAT = "mann-trainer-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -253,13 +257,14 @@ def loss_weights(config: TrainConfig) -> np.ndarray:
 
 
 def initial_weights(model: MANN, path: str) -> None:
-    """Load a checkpoint's network into a freshly built model of the same input normalisation
-    (so the same dataset and split). The model keeps its own skip and output normalisation, so
+    """Load a checkpoint's network (or a model file's: .onnx, such as the shipped model) into a
+    freshly built model of the same input normalisation (so the same dataset and split). The
+    model keeps its own skip and output normalisation, so
     the skip may differ: the network's normalised output carries over as it is. (Rescaling the
     output layer to keep the network's share of the raw output the same instead adds the
     checkpoint's share of a quantity to a skip that now carries it whole; measured worse,
     2026-12-12.)"""
-    source = load_checkpoint(path)["model"]
+    source = _model_file_state(path) if path.lower().endswith(".onnx") else load_checkpoint(path)["model"]
     for name in ("x_mean", "x_std"):
         if not torch.allclose(source[name], getattr(model, name).cpu(), rtol=1e-5, atol=1e-6):
             raise ConfigError(f"'{path}' was trained on another dataset or split (its {name} differs); "
@@ -268,7 +273,43 @@ def initial_weights(model: MANN, path: str) -> None:
     model.load_checkpoint_state({**source, **own})
 
 
-def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
+def _model_file_state(path: str) -> dict:
+    """A model file's weights as a MANN state dict; problems are one-sentence CheckpointErrors."""
+    try:
+        weights, _ = read_mann_weights(path)
+        return from_mann_weights(weights).state_dict()
+    except (OSError, MannError, ValueError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).rstrip(".")
+        raise CheckpointError(f"Cannot start from the model file '{path}' ({reason}).") from None
+
+
+# A paw of the data stands (for the stance loss) as the quality report counts it planted
+# (motion_metrics.PLANTED_SPEED, PLANTED_HEIGHT): about 1.5x the rows of the 2.5 cm contact labels
+# (they miss resting paws: half the standing paw sites are above 2.2 cm).
+STANCE_HEIGHT_UNIT = 0.02  # m: the stance loss's unit of height error
+_PAW_COLUMNS = OUTPUT.bones.start + BONE_WIDTH * torch.as_tensor([BONE_NAMES.index(s) for s in CONTACT_SITES])
+
+
+def stance_targets(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 4) float32 1 where a paw of the raw outputs Y stands (`PLANTED_SPEED`, `PLANTED_HEIGHT`),
+    and (N, 4) its height there."""
+    paws = Y[:, _PAW_COLUMNS.numpy()[:, None] + np.arange(BONE_WIDTH)]  # (N, 4, 12): pos, fwd, up, vel
+    standing = (np.hypot(paws[..., 9], paws[..., 11]) < PLANTED_SPEED) & (paws[..., 1] < PLANTED_HEIGHT)
+    return standing.astype(np.float32), paws[..., 1].astype(np.float32)
+
+
+def stance_error(raw: torch.Tensor, standing: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
+    """Mean over paws and rows of the predicted standing paws' squared ground speed (in units of
+    PLANTED_SPEED) and height error (in STANCE_HEIGHT_UNIT): the network's own footfalls, which the
+    mean squared error of all outputs lets it trade for smooth hovering arcs."""
+    paws = raw[:, _PAW_COLUMNS[:, None] + torch.arange(BONE_WIDTH, device=raw.device)]
+    error = ((paws[..., 9].square() + paws[..., 11].square()) / PLANTED_SPEED ** 2
+             + ((paws[..., 1] - height) / STANCE_HEIGHT_UNIT).square())
+    return (error * standing).mean()
+
+
+def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor,
+                   raw: torch.Tensor | None = None) -> torch.Tensor:
     """The next normalised input of a rollout as the run-time loop builds it: the mocap's
     trajectory (x_next's; the authored control stands in for it) and the pose the network
     predicted (`prediction`, its normalised output for the normalised input x) as the model
@@ -276,7 +317,8 @@ def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, predictio
     velocity-integrated previous ones; leaving that out here trains the network on a harsher
     feedback than it gets.)"""
     assert INPUT.bones.stop == INPUT_DIM  # the pose is the input's last block
-    raw = model.raw_output(x * model.x_std + model.x_mean, prediction)
+    if raw is None:  # raw: the raw output, where the caller has it
+        raw = model.raw_output(x * model.x_std + model.x_mean, prediction)
     pose = (raw[:, OUTPUT.bones] - model.x_mean[INPUT.bones]) / model.x_std[INPUT.bones]
     return torch.cat([x_next[:, :INPUT.bones.start], pose], 1)
 
@@ -370,6 +412,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
 
+    standing, stance_height = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
     carry = carry_matrix(config)
     contact_carry = contact_carry_matrix() * bool(carry.any())
     # What the network learns: the change from the carried-forward input.
@@ -446,9 +489,14 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             prediction = net(x)
             target = moved_target(rows, x) if config.input_noise > 0 else y_train[rows]
             loss = scaled_mse(prediction, target, train_loss_scale)
-            for step in range(1, config.rollout_steps):
+            for step in range(config.rollout_steps):
+                raw = model.raw_output(x * model.x_std + model.x_mean, prediction) if config.stance_loss else None
+                if config.stance_loss:
+                    loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_height[rows])
+                if step + 1 == config.rollout_steps:
+                    break
                 rows = rows + 1
-                x = fed_back_input(model, x_train[rows], x, prediction)
+                x = fed_back_input(model, x_train[rows], x, prediction, raw)
                 prediction = net(x)
                 loss = loss + scaled_mse(prediction, moved_target(rows, x), train_loss_scale)
             loss = loss / config.rollout_steps
