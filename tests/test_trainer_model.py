@@ -29,7 +29,7 @@ from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
 from trainer.motion_metrics import PLANTED_SPEED  # noqa: E402
-from trainer.train import (STANCE_HEIGHT_UNIT, carry_matrix, fed_back_input, load_checkpoint,  # noqa: E402
+from trainer.train import (STANCE_POSITION_UNIT, carry_matrix, fed_back_input, load_checkpoint,  # noqa: E402
                            model_from_checkpoint, normalisation, rollout_starts, stance_error, stance_targets,
                            train)
 
@@ -609,16 +609,21 @@ def _paws_at(rows: int, height: float, speed: float) -> np.ndarray:
     return y
 
 
-def test_the_stance_loss_holds_standing_paws_still_at_their_height():
+def test_the_stance_loss_holds_standing_paws_still_where_the_data_has_them():
     data = np.concatenate([_paws_at(3, 0.02, 0.1), _paws_at(1, 0.02, 0.5), _paws_at(1, 0.08, 0.0)])
-    standing, height = stance_targets(data)
+    standing, position = stance_targets(data)
     assert standing[:, 0].tolist() == [1, 1, 1, 0, 0]  # too fast, too high
-    np.testing.assert_allclose(height, np.broadcast_to([[0.02]] * 4 + [[0.08]], (5, 4)), rtol=1e-6)
-    standing, height = torch.from_numpy(standing), torch.from_numpy(height)
-    assert stance_error(torch.from_numpy(_paws_at(5, 0.02, 0.0)), standing, height).item() == pytest.approx(0.0, abs=1e-7)
-    # Every standing paw (3 of 5 rows) predicted gliding at PLANTED_SPEED and one unit too high: 2 each.
-    gliding = torch.from_numpy(_paws_at(5, 0.02 + STANCE_HEIGHT_UNIT, PLANTED_SPEED))
-    assert stance_error(gliding, standing, height).item() == pytest.approx(2 * 3 / 5, rel=1e-5)
+    assert position.shape == (5, 4, 3)
+    np.testing.assert_allclose(position[..., 1], np.broadcast_to([[0.02]] * 4 + [[0.08]], (5, 4)), rtol=1e-6)
+    standing, position = torch.from_numpy(standing), torch.from_numpy(position)
+    assert stance_error(torch.from_numpy(_paws_at(5, 0.02, 0.0)), standing, position).item() == pytest.approx(0.0, abs=1e-7)
+    # Every standing paw (3 of 5 rows) predicted one unit too high and gliding at PLANTED_SPEED: 2 each.
+    gliding = torch.from_numpy(_paws_at(5, 0.02 + STANCE_POSITION_UNIT, PLANTED_SPEED))
+    assert stance_error(gliding, standing, position).item() == pytest.approx(2 * 3 / 5, rel=1e-5)
+    # ... or one unit off sideways, standing still: 1 each.
+    aside = _paws_at(5, 0.02, 0.0)
+    aside[:, OUTPUT.bones.start:OUTPUT.bones.stop:BONE_WIDTH] += STANCE_POSITION_UNIT  # every bone's x
+    assert stance_error(torch.from_numpy(aside), standing, position).item() == pytest.approx(3 / 5, rel=1e-5)
 
 
 def test_training_with_the_stance_loss(tmp_path):

@@ -286,25 +286,27 @@ def _model_file_state(path: str) -> dict:
 # A paw of the data stands (for the stance loss) as the quality report counts it planted
 # (motion_metrics.PLANTED_SPEED, PLANTED_HEIGHT): about 1.5x the rows of the 2.5 cm contact labels
 # (they miss resting paws: half the standing paw sites are above 2.2 cm).
-STANCE_HEIGHT_UNIT = 0.02  # m: the stance loss's unit of height error
+STANCE_POSITION_UNIT = 0.02  # m: the stance loss's unit of position error
 _PAW_COLUMNS = OUTPUT.bones.start + BONE_WIDTH * torch.as_tensor([BONE_NAMES.index(s) for s in CONTACT_SITES])
 
 
 def stance_targets(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 4) float32 1 where a paw of the raw outputs Y stands (`PLANTED_SPEED`, `PLANTED_HEIGHT`),
-    and (N, 4) its height there."""
+    and (N, 4, 3) its position there (in the root frame, as the output has it)."""
     paws = Y[:, _PAW_COLUMNS.numpy()[:, None] + np.arange(BONE_WIDTH)]  # (N, 4, 12): pos, fwd, up, vel
     standing = (np.hypot(paws[..., 9], paws[..., 11]) < PLANTED_SPEED) & (paws[..., 1] < PLANTED_HEIGHT)
-    return standing.astype(np.float32), paws[..., 1].astype(np.float32)
+    return standing.astype(np.float32), np.ascontiguousarray(paws[..., :3], dtype=np.float32)
 
 
-def stance_error(raw: torch.Tensor, standing: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
-    """Mean over paws and rows of the predicted standing paws' squared ground speed (in units of
-    PLANTED_SPEED) and height error (in STANCE_HEIGHT_UNIT): the network's own footfalls, which the
-    mean squared error of all outputs lets it trade for smooth hovering arcs."""
+def stance_error(raw: torch.Tensor, standing: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
+    """Mean over paws and rows of the standing paws' squared position error (in units of
+    STANCE_POSITION_UNIT) and predicted ground speed (in units of PLANTED_SPEED): a standing paw
+    stays where the data has it, at its height, and says it does not move. The mean squared error of
+    all outputs weighs a paw's few centimetres so little that the network trades its footfalls for
+    smooth arcs that sink and slide."""
     paws = raw[:, _PAW_COLUMNS[:, None] + torch.arange(BONE_WIDTH, device=raw.device)]
-    error = ((paws[..., 9].square() + paws[..., 11].square()) / PLANTED_SPEED ** 2
-             + ((paws[..., 1] - height) / STANCE_HEIGHT_UNIT).square())
+    error = (((paws[..., :3] - position) / STANCE_POSITION_UNIT).square().sum(dim=-1)
+             + (paws[..., 9].square() + paws[..., 11].square()) / PLANTED_SPEED ** 2)
     return (error * standing).mean()
 
 
@@ -412,7 +414,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
 
-    standing, stance_height = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
+    standing, stance_position = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
     carry = carry_matrix(config)
     contact_carry = contact_carry_matrix() * bool(carry.any())
     # What the network learns: the change from the carried-forward input.
@@ -492,7 +494,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             for step in range(config.rollout_steps):
                 raw = model.raw_output(x * model.x_std + model.x_mean, prediction) if config.stance_loss else None
                 if config.stance_loss:
-                    loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_height[rows])
+                    loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_position[rows])
                 if step + 1 == config.rollout_steps:
                     break
                 rows = rows + 1
