@@ -55,7 +55,7 @@ def test_the_suite_runs_and_writes_a_report(stand_in_model, tmp_path):
     for check in results.checks:
         assert f"`{check.id}`" in text
     assert "STAND-IN" in text and "Closing notes" in text
-    assert "## Planted paws" in text and "BVH files are absent" in text
+    assert "## Planted paws" in text and "BVH files are absent" in text and "from the network alone" in text
     for png in ("tau_rho_grid.png", "sliding_vs_turning.png", "planted_vs_speed.png", "top_view.png",
                 "contact_sheet.png", "hill.png"):
         assert (tmp_path / "report" / png).stat().st_size > 1000, png

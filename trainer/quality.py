@@ -340,6 +340,14 @@ def stability_run(engine, seconds: float = STABILITY_SECONDS) -> dict:
     return figures
 
 
+def flat_sliding(results: list[CaseResult], processed: bool) -> tuple[float, int]:
+    """Foot sliding over the flat paths' locomotion frames (m/s, four paws) with post-processing or
+    the network alone, and how many frames that is."""
+    flat = [r.sliding if processed else r.sliding_raw for r in results if r.case.flat]
+    frames = sum(int(s.locomotion.sum()) for s in flat)
+    return sum(float(s.summed[s.locomotion].sum()) for s in flat) / max(frames, 1), frames
+
+
 def _checks(results: list[CaseResult], mocap: dict | None, stability: dict | None) -> list[Check]:
     checks = []
     for r in results:
@@ -364,10 +372,7 @@ def _checks(results: list[CaseResult], mocap: dict | None, stability: dict | Non
                                 f"{'under' if s.style == 'sneak' else 'at least'} {s.required:g}",
                                 s.measured, s.required, "s" if s.style == "jump" else ("m" if s.style == "sneak" else ""),
                                 s.style == "sneak", f"{s.start:.1f}-{s.end:.1f} s"))
-    flat = [r for r in results if r.case.flat]
-    frames = sum(int(r.sliding.locomotion.sum()) for r in flat)
-    total = sum(float(r.sliding.summed[r.sliding.locomotion].sum()) for r in flat) / max(frames, 1)
-    raw = sum(float(r.sliding_raw.summed[r.sliding_raw.locomotion].sum()) for r in flat) / max(frames, 1)
+    (total, frames), (raw, _) = flat_sliding(results, True), flat_sliding(results, False)
     # The threshold is DESIGN's quoted figure everywhere (the same pass/fail with or without the
     # BVH files); the mocap's measured level, where available, is reported next to it.
     checks.append(Check("foot_sliding", f"foot sliding during locomotion (flat ground, post-processing on) at most "
@@ -596,6 +601,8 @@ def _markdown(results: Results, plots: dict) -> str:
     mocap = results.mocap
     lines += ["", "## Foot sliding (thesis metric, H = 2.5 cm; thesis Fig. 5.2)", "",
               "Summed over the four paw end sites, mean over locomotion frames (root faster than 0.3 m/s). "
+              f"All flat paths: {flat_sliding(results.cases, False)[0]:.3f} m/s from the network alone, "
+              f"{flat_sliding(results.cases, True)[0]:.3f} m/s with post-processing. "
               + (f"The real mocap ({mocap['clips']} clips, {mocap['locomotion_frames']} locomotion frames): "
                  f"{mocap['foot_sliding']:.3f} m/s." if mocap else
                  f"Mocap level {MOCAP_SLIDING} m/s as quoted (the BVH files are not here)."), "",
