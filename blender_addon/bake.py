@@ -16,7 +16,7 @@ import numpy as np
 from . import action_writer, character_rig
 from .core.errors import MannError
 from .core.loop import loop_clip, loop_laps, loop_settle
-from .core.rollout import RolloutCache, frame_count, synthesize_cached, synthesize_steps
+from .core.rollout import RolloutCache, available_workers, frame_count, synthesize_cached, synthesize_steps
 from .ground import ground_height_function
 from .preferences import EngineSettings, engine_for, fallback_notice
 from .properties import MAX_FRAME, is_registered
@@ -138,7 +138,8 @@ class BakeJob:
                                        control=np.array([c.control for c in chars]),
                                        correction=np.array([c.correction for c in chars]),
                                        post_process=[c.post_process for c in chars],
-                                       ground_height=[c.ground for c in chars], settle=[c.settle for c in chars])
+                                       ground_height=[c.ground for c in chars], settle=[c.settle for c in chars],
+                                       workers=available_workers())
 
     @property
     def wolf_name(self) -> str:

@@ -3,6 +3,8 @@
 All models here are STAND-INs with random weights (centred on the standing pose
 gliding forward): these tests check the machinery, not the quality of motion.
 """
+import threading
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,7 @@ from blender_addon.core.engine import load_engine
 from blender_addon.core.errors import ModelError
 from blender_addon.core.mann_model import write_stand_in_model
 from blender_addon.core.model_files import _stand_in_statistics
-from blender_addon.core.rollout import contact_smoothstep, synthesize
+from blender_addon.core.rollout import MIN_GROUP, contact_smoothstep, pack_groups, synthesize, synthesize_steps
 from blender_addon.core.rotations import matrix_from_quat
 from blender_addon.core.timeline import Timeline
 from trainer.quality import stability_run
@@ -180,6 +182,55 @@ def test_a_pack_costs_one_network_call_per_frame(walking_stand_in):
     synthesize(engine, timelines)
     frames = max(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
     assert calls == [3] * (frames - 1)
+
+
+def test_packs_split_into_groups_of_two_or_more():
+    assert pack_groups(1, 4) == [[0]] and pack_groups(3, 4) == [[0, 1, 2]]
+    assert pack_groups(5, 2) == [[0, 2, 4], [1, 3]] and pack_groups(8, 1) == [list(range(8))]
+    for n in range(1, 12):
+        for workers in range(1, 6):
+            groups = pack_groups(n, workers)
+            assert sorted(sum(groups, [])) == list(range(n)) and len(groups) <= workers
+            assert len(groups) == 1 or min(map(len, groups)) >= MIN_GROUP
+
+
+@pytest.mark.parametrize("weights", ["int4", "float32"])
+def test_a_pack_in_threads_moves_as_in_one_batch(walking_stand_in, weights):
+    engine = load_engine(walking_stand_in, weights=weights)
+    timelines = [random_timeline(seed, points=4 + seed % 3) for seed in range(5)]
+    one_batch = synthesize(engine, timelines, post_process=[True, False, True, False, True], fps=30)
+    calls = []
+    run = engine.run
+    engine.run = lambda x: calls.append(x.shape[0]) or run(x)
+    in_threads = synthesize(engine, timelines, post_process=[True, False, True, False, True], fps=30, workers=2)
+    assert sorted(set(calls)) == [2, 3]  # the groups of pack_groups(5, 2)
+    for batched, threaded in zip(one_batch, in_threads):
+        assert threaded.frames == batched.frames
+        for name in ("positions", "rotations", "root_position", "contacts"):
+            assert np.array_equal(getattr(threaded, name), getattr(batched, name)), name
+
+
+def test_a_pack_in_threads_reports_progress_stops_when_closed_and_raises_a_threads_error(walking_stand_in):
+    engine = load_engine(walking_stand_in)
+    timelines = [random_timeline(seed, points=8) for seed in range(4)]
+    steps = synthesize_steps(engine, timelines, workers=2)
+    fractions = [next(steps) for _ in range(3)]
+    assert all(0.0 <= f <= 1.0 for f in fractions) and fractions == sorted(fractions)
+    steps.close()  # as a cancelled bake drops its rollout
+    assert not [t for t in threading.enumerate() if t.name.startswith("mann-rollout")]
+
+    calls = []
+    run = engine.run
+
+    def failing(x):
+        calls.append(1)
+        if len(calls) > 40:
+            raise ModelError("The test engine failed.")
+        return run(x)
+    engine.run = failing
+    with pytest.raises(ModelError, match="The test engine failed."):
+        synthesize(engine, timelines, workers=2)
+    assert not [t for t in threading.enumerate() if t.name.startswith("mann-rollout")]
 
 
 def test_a_model_whose_output_turns_non_finite_stops_the_rollout_with_one_sentence(walking_stand_in):

@@ -235,15 +235,19 @@ ENGINE_RUNS = 3
 def _bench_engine(engine, args) -> None:
     """The engine alone (the rollout, without post-processing), per stage, and the live preview's
     refresh after an edit."""
-    from .rollout import synthesize, synthesize_cached
+    from .rollout import available_workers, pack_groups, synthesize, synthesize_cached
     from .timeline import Timeline
-    for wolves in (1, args.wolves):
+    threads = available_workers()
+    runs = [(1, 1), (args.wolves, 1)] + ([(args.wolves, threads)] if len(pack_groups(args.wolves, threads)) > 1 else [])
+    for wolves, workers in runs:
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
         frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
         # The fastest of a few runs: on a shared machine it is the one least disturbed.
-        seconds = min(_timed(lambda: synthesize(engine, timelines, fps=60, post_process=False))
+        seconds = min(_timed(lambda: synthesize(engine, timelines, fps=60, post_process=False, workers=workers))
                       for _ in range(ENGINE_RUNS))
-        print(f"engine (rollout without post-processing), {wolves} wolf/wolves: {frames / seconds:.0f} wolf-frames/s, "
+        groups = len(pack_groups(wolves, workers))
+        print(f"engine (rollout without post-processing), {wolves} wolf/wolves"
+              f"{f' in {groups} groups on {groups} threads' if groups > 1 else ''}: {frames / seconds:.0f} wolf-frames/s, "
               f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000})")
     costs = _stage_costs(engine, _bench_path(args.seconds, 0))
     print("per frame, one wolf: " + ", ".join(f"{name} {ms:.3f} ms" for name, ms in costs.items()))

@@ -168,6 +168,11 @@ class AuthoredSignal:
         track, speed, styles, height = (np.stack(a) for a in zip(*parts))
         return cls(track, speed, styles, height, frames)
 
+    def select(self, characters: list[int]) -> "AuthoredSignal":
+        """The signal of these characters alone (the common length kept)."""
+        return AuthoredSignal(self.track[characters], self.speed[characters], self.styles[characters],
+                              self.height[characters], self.frames[characters])
+
     def window(self, frame: int, root: np.ndarray | None = None) -> "AuthoredSignal":
         """`window_packed` of all 51 points as a signal of its own (B, 51 frames)."""
         packed = self.window_packed(frame, root)

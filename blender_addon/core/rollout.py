@@ -1,13 +1,18 @@
 """The autoregressive loop: authored timelines in, per-frame poses out.
 
 The network runs at 60 Hz; every step is one batched call for all characters
-(a pack of wolves costs one network call per frame). The 60 Hz states are
+(a pack of wolves costs one network call per frame), or, with `workers` > 1, for
+each of a few groups of at least two characters, rolled out in threads of their
+own (onnxruntime runs without Python's lock, so one group's network call runs
+while another group's Python steps its control signal). The 60 Hz states are
 then resampled to the scene's frame rate, so the authored timing holds at 24,
 25, 30, 50 or 60 fps. The loop is deterministic: the same inputs give the same
 poses, bit for bit, on one machine.
 """
 from __future__ import annotations
 
+import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,7 +68,7 @@ def contact_smoothstep(x: np.ndarray) -> np.ndarray:
 
 def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
                correction: float = DEFAULT_CORRECTION, post_process: bool = True,
-               ground_height=None, settle: float = 0.0) -> list[Motion]:
+               ground_height=None, settle: float = 0.0, workers: int = 1) -> list[Motion]:
     """Roll the network out along each timeline (one batched call per 60 Hz frame) and
     return each character's motion sampled at `fps`, in Blender coordinates.
 
@@ -73,9 +78,11 @@ def synthesize(engine, timelines, fps: float = FPS, control: float = DEFAULT_CON
     Blender height function h(x, y) -> z on arrays. Both may also be lists of one per timeline. settle:
     seconds to roll on past the end of the timelines (one number or one per timeline): on an open
     path the character stands at the last point (the quality suite sees a late arrival there; a
-    bake ends where its timeline does), a cyclic one goes on round (for `loop`'s seamless clips)."""
+    bake ends where its timeline does), a cyclic one goes on round (for `loop`'s seamless clips).
+    workers: threads to roll a pack out on (`pack_groups`); each character's motion is bit for bit
+    that of a rollout of its group alone."""
     return _to_the_end(synthesize_steps(engine, timelines, fps, control, correction, post_process=post_process,
-                                        ground_height=ground_height, settle=settle))
+                                        ground_height=ground_height, settle=settle, workers=workers))
 
 
 def _to_the_end(steps):
@@ -89,10 +96,11 @@ def _to_the_end(steps):
 
 def synthesize_steps(engine, timelines, fps: float = FPS, control: float = DEFAULT_CONTROL,
                      correction: float = DEFAULT_CORRECTION, report_every: int = 60,
-                     post_process: bool = True, ground_height=None, settle: float = 0.0):
+                     post_process: bool = True, ground_height=None, settle: float = 0.0, workers: int = 1):
     """`synthesize` as a generator: yields the fraction done every `report_every` network
-    frames (for progress bars and cancelling) and returns the motions."""
-    motions = yield from _rollout(engine, timelines, control, correction, report_every, settle)
+    frames (for progress bars and cancelling; in threads, about every PROGRESS_SECONDS) and
+    returns the motions. Closing it stops the rollout."""
+    motions = yield from _rollout(engine, timelines, control, correction, report_every, settle, workers)
     posts, grounds = _per_timeline(post_process, len(motions)), _per_timeline(ground_height, len(motions))
     motions = [_post_processed(m, ground)[0] if post else m for m, post, ground in zip(motions, posts, grounds)]
     return [_to_blender(_resample(m, fps), fps) for m in motions]
@@ -213,15 +221,92 @@ def _network_motion(authored: AuthoredSignal, records: _Records, b: int, duratio
                           contacts=contact_smoothstep(records.contacts[b, :f]))
 
 
-def _rollout(engine, timelines, control: float, correction: float, report_every: int, settle: float = 0.0):
+def _rollout(engine, timelines, control, correction, report_every: int, settle: float = 0.0, workers: int = 1):
     authored = AuthoredSignal.from_timelines(timelines, settle=settle)
-    settles = np.broadcast_to(np.asarray(settle, dtype=np.float64), (len(timelines),))
-    n, frames = len(timelines), int(authored.frames.max())
+    n = len(timelines)
+    durations = [t.duration + s for t, s in zip(timelines, np.broadcast_to(np.asarray(settle, np.float64), (n,)))]
+    control, correction = (np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for v in (control, correction))
+    groups = pack_groups(n, workers)
+    if len(groups) == 1:
+        records = yield from _roll_all(engine, authored, control, correction, report_every)
+        return [_network_motion(authored, records, b, durations[b]) for b in range(n)]
+    parts = [(authored.select(g), control[g], correction[g]) for g in groups]
+    done = yield from _roll_in_threads(engine, parts, report_every)
+    motions = [None] * n
+    for g, (part, _, _), records in zip(groups, parts, done):
+        for local, b in enumerate(g):
+            motions[b] = _network_motion(part, records, local, durations[b])
+    return motions
+
+
+def _roll_all(engine, authored: AuthoredSignal, control, correction, report_every: int):
+    """The rollout of every character of `authored` in one batch from the start: yields the
+    fraction done every `report_every` frames and returns the records."""
+    frames = int(authored.frames.max())
     buffer, bones = _start(authored)
-    records = _Records(n, frames)
+    records = _Records(len(authored.frames), frames)
     _first_records(buffer, bones, records)
     yield from _roll(engine, authored, buffer, bones, records, 0, frames, control, correction, report_every)
-    return [_network_motion(authored, records, b, timelines[b].duration + settles[b]) for b in range(n)]
+    return records
+
+
+# The network gives a character bit for bit the same output in a batch of any size from two up
+# (onnxruntime's 4-bit and float kernels; one alone takes another path), so a pack split into
+# groups of two or more moves as it does in one batch.
+MIN_GROUP = 2
+PROGRESS_SECONDS = 0.05  # how often a rollout in threads reports (and can be stopped)
+
+
+def available_workers() -> int:
+    """The CPU cores this process may run on: the threads a pack's rollout is worth splitting over."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def pack_groups(n: int, workers: int) -> list[list[int]]:
+    """The characters 0 .. n - 1 in up to `workers` groups of at least MIN_GROUP, dealt round
+    (so long and short paths mix); one group of all of them where there is no split."""
+    count = max(1, min(int(workers), n // MIN_GROUP))
+    return [list(range(i, n, count)) for i in range(count)]
+
+
+def _roll_in_threads(engine, parts: list[tuple], report_every: int):
+    """`_roll_all` of each (authored, control, correction) part in a thread of its own: yields the
+    fraction of all the frames done and returns each part's records. Closing the generator stops
+    the threads; an error in one stops the others and is raised here."""
+    weights = np.array([float(part[0].frames.max()) for part in parts])
+    weights /= weights.sum()
+    fractions, results, errors = [0.0] * len(parts), [None] * len(parts), []
+    stop = threading.Event()
+
+    def work(i: int) -> None:
+        try:
+            steps = _roll_all(engine, *parts[i], report_every)
+            while not stop.is_set():
+                try:
+                    fractions[i] = next(steps)
+                except StopIteration as finished:
+                    results[i] = finished.value
+                    return
+        except BaseException as exc:  # raised in the caller's thread below
+            errors.append(exc)
+            stop.set()
+
+    threads = [threading.Thread(target=work, args=(i,), name=f"mann-rollout-{i}", daemon=True)
+               for i in range(len(parts))]
+    for thread in threads:
+        thread.start()
+    try:
+        for thread in threads:
+            while thread.is_alive():
+                thread.join(PROGRESS_SECONDS)
+                yield float(np.dot(weights, fractions))
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join()
+    if errors:
+        raise errors[0]
+    return results
 
 
 # --- incremental re-synthesis (live preview) ---------------------------------------------------
