@@ -284,8 +284,8 @@ def _model_file_state(path: str) -> dict:
 
 
 # A paw of the data stands (for the stance loss) as the quality report counts it planted
-# (motion_metrics.PLANTED_SPEED, PLANTED_HEIGHT): about 1.5x the rows of the 2.5 cm contact labels
-# (they miss resting paws: half the standing paw sites are above 2.2 cm).
+# (motion_metrics.PLANTED_SPEED, PLANTED_HEIGHT): 1.2-1.5x the paws the 2.5 cm contact labels have
+# down (they miss resting paws: half the standing paw sites are above 2.2 cm).
 STANCE_POSITION_UNIT = 0.02  # m: the stance loss's unit of position error
 _PAW_COLUMNS = OUTPUT.bones.start + BONE_WIDTH * torch.as_tensor([BONE_NAMES.index(s) for s in CONTACT_SITES])
 
@@ -414,7 +414,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
 
-    standing, stance_position = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
+    if config.stance_loss:
+        standing, stance_position = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
     carry = carry_matrix(config)
     contact_carry = contact_carry_matrix() * bool(carry.any())
     # What the network learns: the change from the carried-forward input.
@@ -492,15 +493,15 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             target = moved_target(rows, x) if config.input_noise > 0 else y_train[rows]
             loss = scaled_mse(prediction, target, train_loss_scale)
             for step in range(config.rollout_steps):
-                raw = model.raw_output(x * model.x_std + model.x_mean, prediction) if config.stance_loss else None
+                if step:
+                    rows = rows + 1
+                    x = fed_back_input(model, x_train[rows], x, prediction, raw)
+                    prediction = net(x)
+                    loss = loss + scaled_mse(prediction, moved_target(rows, x), train_loss_scale)
+                raw = None  # the raw output, computed once a step where the stance loss needs it
                 if config.stance_loss:
+                    raw = model.raw_output(x * model.x_std + model.x_mean, prediction)
                     loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_position[rows])
-                if step + 1 == config.rollout_steps:
-                    break
-                rows = rows + 1
-                x = fed_back_input(model, x_train[rows], x, prediction, raw)
-                prediction = net(x)
-                loss = loss + scaled_mse(prediction, moved_target(rows, x), train_loss_scale)
             loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
