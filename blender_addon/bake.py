@@ -110,10 +110,14 @@ class BakeJob:
     """A bake of one character or a pack of them (one batched rollout, one network call per
     frame for all): see the module docstring."""
 
-    def __init__(self, context, wolves, skip_problems: bool = False, read_frame: int | None = None):
+    def __init__(self, context, wolves, skip_problems: bool = False, read_frame: int | None = None,
+                 workers: int | None = None):
         """wolves: one character or a list. skip_problems: leave out the characters that cannot be
         baked (their reasons in `skipped`) instead of refusing the whole bake. read_frame: read the
-        scene at this frame instead of each bake's first (the same where nothing is animated)."""
+        scene at this frame instead of each bake's first (the same where nothing is animated).
+        workers: threads a pack rolls out on (core.rollout.pack_groups; the same motion on any
+        number), by default as many as the process's cores hold next to onnxruntime's own
+        threads (the preference Threads) for each."""
         wolves = list(wolves) if isinstance(wolves, (list, tuple)) else [wolves]
         scene = context.scene
         self.fps = scene_fps(scene)
@@ -139,7 +143,8 @@ class BakeJob:
                                        correction=np.array([c.correction for c in chars]),
                                        post_process=[c.post_process for c in chars],
                                        ground_height=[c.ground for c in chars], settle=[c.settle for c in chars],
-                                       workers=available_workers())
+                                       workers=(max(1, available_workers() // max(engine_settings.threads, 1))
+                                                if workers is None else workers))
 
     @property
     def wolf_name(self) -> str:

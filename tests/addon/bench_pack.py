@@ -3,9 +3,10 @@ inside Blender.
 
     python tests/addon/bench_pack.py [--wolves 8] [--seconds 30] [--fps 30] [--repeats 2]
 
-Each repeat bakes the pack once through one batched rollout (what mann.bake_all runs: one
-network call per frame for the pack) and once wolf by wolf (what mann.bake runs for each),
-alternating; the medians and their ratio are printed. The model is the bundled one.
+Each repeat bakes the pack as mann.bake_all does (in groups on one thread per core:
+core.rollout.pack_groups), in one batched rollout on one thread (one network call per frame for
+the pack), and wolf by wolf (what mann.bake runs for each), alternating; the medians and their
+ratios are printed. The model is the bundled one.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from addon_helpers import enable_addon, factory_reset  # noqa: E402
 from bench_rig import give_path  # noqa: E402
 from blender_addon.bake import BakeJob  # noqa: E402
 from blender_addon.core.model_files import BUNDLED_MODEL  # noqa: E402
+from blender_addon.core.rollout import available_workers, pack_groups  # noqa: E402
 from blender_addon.preferences import EngineSettings, engine_for, preferences  # noqa: E402
 
 
@@ -39,12 +41,14 @@ def _arguments():
     parser.add_argument("--seconds", type=float, default=30.0, help="path duration (default 30)")
     parser.add_argument("--fps", type=int, default=30, help="scene frame rate (default 30)")
     parser.add_argument("--repeats", type=int, default=2, help="bakes of each kind (default 2)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="the preference's inference threads (default: as the preference has it)")
     return parser.parse_args(sys.argv[1:])
 
 
-def _bake(wolves) -> float:
+def _bake(wolves, workers: int | None = None) -> float:
     start = time.perf_counter()
-    job = BakeJob(bpy.context, wolves)
+    job = BakeJob(bpy.context, wolves, workers=workers)
     job.run()
     job.finish(bpy.context.view_layer)
     return time.perf_counter() - start
@@ -55,6 +59,8 @@ def main() -> int:
     factory_reset()
     enable_addon()
     preferences(bpy.context).model_path = str(BUNDLED_MODEL)
+    if args.threads:
+        preferences(bpy.context).threads = args.threads
     bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = args.fps, 1.0
     engine_for(EngineSettings.from_context(bpy.context))  # load the model outside the timings
     wolves = []
@@ -64,15 +70,20 @@ def main() -> int:
         wolves.append(bpy.context.active_object)
         give_path(wolves[-1], args.seconds * (1.0 - 0.02 * k), 3.0 * k)  # paths of differing lengths
 
-    pack, single = [], []
+    threads = len(pack_groups(args.wolves, available_workers() // preferences(bpy.context).threads))
+    pack, one_thread, single = [], [], []
     for _ in range(args.repeats):
         pack.append(_bake(wolves))
+        one_thread.append(_bake(wolves, workers=1))
         single.append(sum(_bake(wolf) for wolf in wolves))
-    pack_time, single_time = statistics.median(pack), statistics.median(single)
+    times = {name: statistics.median(t) for name, t in (("pack", pack), ("one", one_thread), ("single", single))}
     print(f"{args.wolves} wolves, paths of up to {args.seconds:g} s at {args.fps} fps, median of {args.repeats}:")
-    print(f"  Bake All (one batched rollout) {pack_time:6.2f} s  ({', '.join(f'{v:.2f}' for v in pack)})")
-    print(f"  {args.wolves} single bakes{'':17s}{single_time:6.2f} s  ({', '.join(f'{v:.2f}' for v in single)})")
-    print(f"  speed-up: {single_time / pack_time:.2f}x")
+    for label, name, runs in ((f"Bake All ({threads} thread(s), what it runs)", "pack", pack),
+                              ("Bake All in one batched rollout", "one", one_thread),
+                              (f"{args.wolves} single bakes", "single", single)):
+        print(f"  {label:42s}{times[name]:6.2f} s  ({', '.join(f'{v:.2f}' for v in runs)})")
+    print(f"  speed-up over single bakes: {times['single'] / times['pack']:.2f}x "
+          f"(one batched rollout: {times['single'] / times['one']:.2f}x)")
     return 0
 
 
