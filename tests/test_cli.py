@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from blender_addon.core.mann_model import random_mann_weights, standard_metadata, write_mann_onnx
+from blender_addon.core.rollout import available_workers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -130,6 +131,15 @@ def test_bad_options_are_refused_by_the_parser(tmp_path):
 
 
 def test_bench_reports_network_and_rollout_speed(stand_in_model):
-    result = run_cli("bench", "--model", stand_in_model, "--seconds", 2, "--wolves", 2)
+    result = run_cli("bench", "--model", stand_in_model, "--seconds", 2, "--wolves", 4)
     assert result.returncode == 0, result.stderr
-    assert "ms per call" in result.stdout and "character-frames/s" in result.stdout
+    out = result.stdout
+    assert "ms per call" in out and "character-frames/s" in out
+    # "Live preview"'s figures, each beside what it was when the issue was filed.
+    engine_lines = [line for line in out.splitlines() if line.startswith("engine (rollout")]
+    assert len(engine_lines) == (3 if available_workers() > 1 else 2)
+    assert all("wolf-frames/s" in line and "2026-12-18: " in line for line in engine_lines)
+    assert (" in 2 groups on 2 threads" in engine_lines[-1]) == (available_workers() > 1)
+    assert "per frame, one wolf: network" in out and "(2026-12-18: network 0.25 ms" in out
+    for where in ("end", "middle"):
+        assert f"refresh after moving the point at the {where} " in out

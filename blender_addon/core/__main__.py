@@ -230,6 +230,12 @@ def _stage_costs(engine, timeline) -> dict[str, float]:
 
 
 ENGINE_RUNS = 3
+# What `make bench` printed on this project's 2-core machine when "Live preview" was filed
+# (2026-12-18; a shared machine, so compare ratios in one run, not with these), printed beside
+# today's figures as the issue asks.
+FILED = {"1 wolf": "1,027 wolf-frames/s", "pack": "1,921 wolf-frames/s (8 wolves)",
+         "per frame": "network 0.25 ms, the numpy work around it 0.55 ms",
+         "end": "15-16%", "middle": "61-68%"}
 
 
 def _bench_engine(engine, args) -> None:
@@ -248,9 +254,11 @@ def _bench_engine(engine, args) -> None:
         groups = len(pack_groups(wolves, workers))
         print(f"engine (rollout without post-processing), {wolves} wolf/wolves"
               f"{f' in {groups} groups on {groups} threads' if groups > 1 else ''}: {frames / seconds:.0f} wolf-frames/s, "
-              f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000})")
+              f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000}; "
+              f"2026-12-18: {FILED['1 wolf' if wolves == 1 else 'pack']})")
     costs = _stage_costs(engine, _bench_path(args.seconds, 0))
-    print("per frame, one wolf: " + ", ".join(f"{name} {ms:.3f} ms" for name, ms in costs.items()))
+    print("per frame, one wolf: " + ", ".join(f"{name} {ms:.3f} ms" for name, ms in costs.items())
+          + f" (2026-12-18: {FILED['per frame']})")
     positions = _bench_path(60, 0).positions
     styles = np.zeros((len(positions), 9))
     styles[:, 1] = 1.0
@@ -264,8 +272,8 @@ def _bench_engine(engine, args) -> None:
         _, _, restart = synthesize_cached(engine, Timeline(moved, styles), cache=cache)
         refresh = time.perf_counter() - start
         print(f"live preview, one-minute path (first synthesis {first:.2f} s with post-processing): refresh after "
-              f"moving the point at the {where} {refresh:.3f} s ({refresh / first:.0%}), resumed from 60 Hz frame "
-              f"{restart}")
+              f"moving the point at the {where} {refresh:.3f} s ({refresh / first:.0%}; 2026-12-18: {FILED[where]}), "
+              f"resumed from 60 Hz frame {restart}")
 
 
 def main(argv=None) -> int:
