@@ -143,8 +143,7 @@ class BakeJob:
                                        correction=np.array([c.correction for c in chars]),
                                        post_process=[c.post_process for c in chars],
                                        ground_height=[c.ground for c in chars], settle=[c.settle for c in chars],
-                                       workers=(max(1, available_workers() // max(engine_settings.threads, 1))
-                                                if workers is None else workers))
+                                       workers=available_workers(engine_settings.threads) if workers is None else workers)
 
     @property
     def wolf_name(self) -> str:

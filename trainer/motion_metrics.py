@@ -234,9 +234,17 @@ def sliding(sites: np.ndarray, fps: float, heights: np.ndarray, height: float = 
 
     sites (F, S, 3) Blender positions (horizontal = x, y); heights (F, S) above the ground.
     Velocities are backward differences; frame 0 copies frame 1."""
+    s = ground_speed(sites, fps) * (2.0 - 2.0 ** np.clip(heights / height, 0.0, 1.0))
+    if len(s) > 1:
+        s[0] = s[1]  # frame 0 copies frame 1's sliding, its height included
+    return s
+
+
+def ground_speed(sites: np.ndarray, fps: float) -> np.ndarray:
+    """(F, S) horizontal speed of sites (F, S, 3, Blender positions): backward differences, frame
+    0 copies frame 1."""
     v = np.linalg.norm(np.diff(sites[..., :2], axis=0), axis=-1) * fps
-    s = v * (2.0 - 2.0 ** np.clip(heights[1:] / height, 0.0, 1.0))
-    return np.concatenate([s[:1], s]) if len(s) else np.zeros(heights.shape)
+    return np.concatenate([v[:1], v]) if len(v) else np.zeros(sites.shape[:-1])
 
 
 def foot_sliding(motion, ground_height=None, speed: float = LOCOMOTION_SPEED) -> FootSliding:
@@ -285,9 +293,7 @@ def planted(sites: np.ndarray, fps: float, heights: np.ndarray) -> np.ndarray:
     """(F, S) bool: the paw end sites (F, S, 3, Blender positions; heights (F, S) above the
     ground) that stand: slower than PLANTED_SPEED over the ground (backward differences, frame 0
     copies frame 1) and lower than PLANTED_HEIGHT. A paw hovering a few centimetres up does not."""
-    v = np.linalg.norm(np.diff(sites[..., :2], axis=0), axis=-1) * fps
-    v = np.concatenate([v[:1], v]) if len(v) else np.zeros(heights.shape)
-    return (v < PLANTED_SPEED) & (heights < PLANTED_HEIGHT)
+    return (ground_speed(sites, fps) < PLANTED_SPEED) & (heights < PLANTED_HEIGHT)
 
 
 @dataclass

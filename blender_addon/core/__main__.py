@@ -243,7 +243,7 @@ def _bench_engine(engine, args) -> None:
     refresh after an edit."""
     from .rollout import available_workers, pack_groups, synthesize, synthesize_cached
     from .timeline import Timeline
-    threads = available_workers()
+    threads = available_workers(args.threads)
     runs = [(1, 1), (args.wolves, 1)] + ([(args.wolves, threads)] if len(pack_groups(args.wolves, threads)) > 1 else [])
     for wolves, workers in runs:
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]

@@ -257,9 +257,12 @@ MIN_GROUP = 2
 PROGRESS_SECONDS = 0.05  # how often a rollout in threads reports (and can be stopped)
 
 
-def available_workers() -> int:
-    """The CPU cores this process may run on: the threads a pack's rollout is worth splitting over."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+def available_workers(inference_threads: int = 1) -> int:
+    """The threads a pack's rollout is worth splitting over: as many as the CPU cores this process
+    may run on hold with `inference_threads` of onnxruntime's own for each (so the two never
+    oversubscribe the machine)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, cores // max(int(inference_threads), 1))
 
 
 def pack_groups(n: int, workers: int) -> list[list[int]]:

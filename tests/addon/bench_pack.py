@@ -70,7 +70,7 @@ def main() -> int:
         wolves.append(bpy.context.active_object)
         give_path(wolves[-1], args.seconds * (1.0 - 0.02 * k), 3.0 * k)  # paths of differing lengths
 
-    threads = len(pack_groups(args.wolves, available_workers() // preferences(bpy.context).threads))
+    threads = len(pack_groups(args.wolves, available_workers(preferences(bpy.context).threads)))
     pack, one_thread, single = [], [], []
     for _ in range(args.repeats):
         pack.append(_bake(wolves))
