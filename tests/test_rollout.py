@@ -39,7 +39,7 @@ def random_timeline(seed, points=8, cyclic=False):
 def test_style_gate_never_produces_nan():
     styles = np.array([[1.0, 0, 0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0.6, 0.5, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0, 0, 0, 0],
                        [0, 0, 0, 1.0 + 1e-7, 0, 0, 0, 0, 0]])
-    gate = [style_gate(s.tolist()) for s in styles]
+    gate = style_gate(styles)
     assert np.all(np.isfinite(gate)) and gate[2] == 1.0 and gate[0] == 0.0 and gate[3] == 0.0
     assert np.allclose(normalise_styles(np.zeros((2, 9))).sum(-1), 1.0)
 

@@ -209,7 +209,7 @@ def _stage_costs(engine, timeline) -> dict[str, float]:
 
     for name in ("blend_toward", "advance", "network_samples"):
         wrap(control_signal.TrajectoryBuffer, name, "control signal")
-    wrap(control_signal.AuthoredSignal, "window_rows", "control signal")
+    wrap(control_signal.AuthoredSignal, "window_parts", "control signal")
     wrap(rollout, "encode_packed_input", "features")
     try:
         start = time.perf_counter()

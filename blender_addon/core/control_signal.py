@@ -1,13 +1,14 @@
 """The control signal: a 111-point trajectory buffer blended toward the authored timeline.
 
 Everything here takes and gives arrays batched over characters (leading axis B;
-the buffer steps them one by one inside) and lives in the network's ground plane: 2D vectors are (x, z) of the network frame (`axes`).
-A root frame is a ground position plus a unit facing direction; its local +X is
-the character's left, +Z its forward.
+the buffer steps them one by one inside, in Python complex numbers x + iz) and lives in the
+network's ground plane: 2D vectors are (x, z) of the network frame (`axes`). A root frame is a
+ground position plus a unit facing direction; its local +X is the character's left, +Z its
+forward.
 
 One step (REFERENCE_IMPL.md §3.5, §3.9, with its flaws fixed):
 1. `blend_toward`: pull the future half of the buffer toward the authored
-   timeline (re-timed from where the character is: `AuthoredSignal.window_rows`),
+   timeline (re-timed from where the character is: `AuthoredSignal.window_parts`),
    by `control` (tau) times the style gate;
 2. `network_samples`: sample 12 points relative to the current root;
 3. `advance`: shift the past, move the root by the network's root motion
@@ -25,8 +26,7 @@ import numpy as np
 
 from . import axes
 from .features import (BUFFER_POINTS, BUFFER_ROOT, FPS, NUM_FUTURE_SAMPLES, NUM_STYLES, ROOT_SAMPLE,
-                       SAMPLE_BUFFER_INDICES, SAMPLE_DIR, SAMPLE_POS, SAMPLE_SPEED, SAMPLE_STRIDE, SAMPLE_STYLES,
-                       SAMPLE_VEL, STATIC_STYLES, STYLE_INDEX, TRAJ_IN_WIDTH)
+                       SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, SAMPLE_STYLES, STATIC_STYLES, STYLE_INDEX, TRAJ_IN_WIDTH)
 from .rotations import normalize
 
 DEFAULT_CONTROL = 0.6     # tau: how strongly the authored path steers the future trajectory
@@ -40,7 +40,7 @@ TRAVEL_SPEED = 0.5        # m/s: authored travel at least this fast is never gat
 FAST_SPEEDS = (2.0, 4.0)  # m/s: full velocity follow at the first, FAST_VELOCITY_FOLLOW from the second
 FAST_VELOCITY_FOLLOW = 0.4
 FUTURE_FRAMES = BUFFER_POINTS - BUFFER_ROOT - 1  # 50
-WINDOW_OFFSETS = tuple(range(FUTURE_FRAMES + 1))  # the authored window's points: buffer indices 60 + these
+WINDOW_OFFSETS = np.arange(FUTURE_FRAMES + 1)  # the authored window's points: buffer indices 60 + these
 # The future points the network reads (buffer indices 70, 80, .. 110), as frames after the root;
 # they are the predicted samples 1 .. 5 exactly (`TrajectoryBuffer`).
 SAMPLED_FUTURE = tuple(range(SAMPLE_STRIDE, NUM_FUTURE_SAMPLES * SAMPLE_STRIDE, SAMPLE_STRIDE))
@@ -48,17 +48,17 @@ PROGRESS_BEHIND = 60      # frames: how late a character may run and still find 
 PROGRESS_AHEAD = 30       # ... and how early
 PROGRESS_TIE_BREAK = 1e-3  # m per frame: among equally near path points, prefer the clock's
 _IDLE = STYLE_INDEX["idle"]
-_STATIC = tuple(STYLE_INDEX[s] for s in STATIC_STYLES)
+_STATIC = np.isin(np.arange(NUM_STYLES), [STYLE_INDEX[s] for s in STATIC_STYLES]).astype(np.float64)
 _MOVE = np.eye(NUM_STYLES)[STYLE_INDEX["move"]]  # all-zero styles mean "move"
 
 
-def style_gate(styles) -> float:
-    """How much the character may travel, from one style vector (9 floats): 1 while moving,
-    toward 0 when idle or performing a static style (sit, stand, lie, eat, hydrate). The bases
-    are clamped so a style sum a little above 1 can never produce NaN."""
-    not_idle = min(max(1.0 - styles[_IDLE], 0.0), 1.0)
-    not_static = min(max(1.0 - sum(styles[i] for i in _STATIC), 0.0), 1.0)
-    return min(math.sqrt(math.sqrt(not_idle)), math.sqrt(not_static))
+def style_gate(styles: np.ndarray) -> np.ndarray:
+    """How much the character may travel, from style vectors (..., 9) (each in [0, 1]): 1 while
+    moving, toward 0 when idle or performing a static style (sit, stand, lie, eat, hydrate). The
+    bases are clamped so a style sum a little above 1 can never produce NaN."""
+    not_idle = np.maximum(1.0 - styles[..., _IDLE], 0.0)
+    not_static = np.maximum(1.0 - styles @ _STATIC, 0.0)
+    return np.minimum(np.sqrt(np.sqrt(not_idle)), np.sqrt(not_static))
 
 
 def normalise_styles(styles: np.ndarray) -> np.ndarray:
@@ -106,6 +106,17 @@ def yaw_between(start: np.ndarray, end: np.ndarray) -> np.ndarray:
     return np.arctan2(cross, np.sum(start * end, axis=-1))
 
 
+def to_local_factor(facing: complex) -> complex:
+    """v * this: the ground vector v, as a complex number x + iz, in the frame of the unit
+    direction `facing` (x + iz), as `to_local` turns it."""
+    return 1j * facing.conjugate()
+
+
+def to_world_factor(facing: complex) -> complex:
+    """The inverse of `to_local_factor`."""
+    return -1j * facing
+
+
 def root_matrix(facing: np.ndarray) -> np.ndarray:
     """3D rotation (..., 3, 3) of a root frame facing `facing` (x, z): columns left, up, forward."""
     fx, fz = facing[..., 0], facing[..., 1]
@@ -119,19 +130,6 @@ def ground3(xz: np.ndarray, height: float | np.ndarray = 0.0) -> np.ndarray:
     out = np.empty(xz.shape[:-1] + (3,))
     out[..., 0], out[..., 1], out[..., 2] = xz[..., 0], height, xz[..., 1]
     return out
-
-
-def _unit(x: float, z: float) -> tuple[float, float]:
-    """One ground direction at unit length; a zero vector stays zero."""
-    length = max(math.sqrt(x * x + z * z), 1e-9)
-    return x / length, z / length
-
-
-def _velocity_follow(speed: float) -> float:
-    """How much of the authored velocity the future follows: 1 up to the first of FAST_SPEEDS,
-    falling linearly to FAST_VELOCITY_FOLLOW at the second."""
-    low, high = FAST_SPEEDS
-    return 1.0 + (FAST_VELOCITY_FOLLOW - 1.0) * min(max((speed - low) / (high - low), 0.0), 1.0)
 
 
 # --- the authored signal ----------------------------------------------------------------------
@@ -174,22 +172,18 @@ class AuthoredSignal:
                               self.height[characters], self.frames[characters])
 
     def window(self, frame: int, root: np.ndarray | None = None) -> "AuthoredSignal":
-        """`window_packed` of all 51 points as a signal of its own (B, 51 frames)."""
-        packed = self.window_packed(frame, root)
-        b, n = packed.shape[:2]
-        return AuthoredSignal(packed[..., :6].reshape(b, n, 3, 2), packed[..., SAMPLE_SPEED],
-                              packed[..., SAMPLE_STYLES], self.height[:, frame:frame + n], self.frames)
+        """`window_parts` of all 51 points as a signal of its own (B, 51 frames; styles on the clock)."""
+        vectors, speed = self.window_parts(frame, root)
+        b, n = len(vectors), len(vectors[0])
+        track = np.array(vectors, dtype=np.complex128).view(np.float64).reshape(b, n, 3, 2)
+        return AuthoredSignal(track, np.array(speed), self.styles[:, frame:frame + n],
+                              self.height[:, frame:frame + n], self.frames)
 
-    def window_packed(self, frame: int, root: np.ndarray | None = None,
-                      offsets: tuple[int, ...] = WINDOW_OFFSETS) -> np.ndarray:
-        """`window_rows` as an array (B, len(offsets), TRAJ_IN_WIDTH)."""
-        return np.array(self.window_rows(frame, root, offsets))
-
-    def window_rows(self, frame: int, root: np.ndarray | None = None,
-                    offsets: tuple[int, ...] = WINDOW_OFFSETS) -> list[list[list[float]]]:
-        """Per character, the authored points for buffer indices 60 + offsets (offsets in 0..50)
-        at reference frame `frame`, each a row of TRAJ_IN_WIDTH floats packed as the network's
-        trajectory samples (`features.SAMPLE_POS` ...): for the per-character Python loop.
+    def window_parts(self, frame: int, root: np.ndarray | None = None,
+                     offsets: np.ndarray = WINDOW_OFFSETS) -> tuple[list, list]:
+        """The authored points for buffer indices 60 + offsets (offsets in 0..50) at reference
+        frame `frame`: per character a list of their (position, direction, velocity) ground vectors
+        (Python complex numbers x + iz, as `TrajectoryBuffer` keeps them) and a list of their speeds.
 
         Without `root`: the timeline's frames `frame + offsets`. With the characters'
         root positions `root` (B, 2): the path from where each character is (`progress`) to where
@@ -197,37 +191,54 @@ class AuthoredSignal:
         speeds scaled to match. A character running late then sees the path start under its feet
         and a trajectory that asks it to hurry, instead of a path starting a metre ahead that it
         can only reach by cutting the bend (the canter figure eight cut 28 cm inside that way).
-        Styles stay on the clock."""
+        (Styles stay on the clock: `blended_styles`.)"""
+        vector_table, speed_table = self._tables
         if root is None:
-            return [[table[frame + o] for o in offsets] for table in self._table]
-        out = []
-        for start, table in zip(self.progress(frame, root).tolist(), self._table):
-            last = len(table) - 1
+            frames = (frame + offsets).tolist()
+            return ([[table[f] for f in frames] for table in vector_table],
+                    [[table[f] for f in frames] for table in speed_table])
+        last = self.speed.shape[1] - 1
+        offsets = offsets.tolist()
+        vectors, speeds = [], []
+        for vector_rows, speed_row, start in zip(vector_table, speed_table, self.progress(frame, root).tolist()):
             rate = (frame + FUTURE_FRAMES - start) / FUTURE_FRAMES
-            rows = []
+            points, point_speeds = [], []
             for o in offsets:
                 at = start + rate * o
-                i = int(at)  # at >= 0: truncation is floor
-                f = at - i
-                row = [a + f * (b - a) for a, b in zip(table[i][:SAMPLE_STYLES.start], table[min(i + 1, last)])]
-                row[2], row[3] = _unit(row[2], row[3])
-                row[4] *= rate  # the velocity and speed that catch up
-                row[5] *= rate
-                row[6] *= rate
-                rows.append(row + table[frame + o][SAMPLE_STYLES])
-            out.append(rows)
-        return out
+                low = int(at)  # at >= 0: truncation is floor
+                high, t = min(low + 1, last), at - low
+                (p0, d0, v0), (p1, d1, v1) = vector_rows[low], vector_rows[high]
+                # The velocity and speed that catch up.
+                points.append((p0 + t * (p1 - p0), _unit(d0 + t * (d1 - d0)), (v0 + t * (v1 - v0)) * rate))
+                point_speeds.append((speed_row[low] + t * (speed_row[high] - speed_row[low])) * rate)
+            vectors.append(points)
+            speeds.append(point_speeds)
+        return vectors, speeds
 
     @cached_property
-    def packed(self) -> np.ndarray:
-        """(B, L, TRAJ_IN_WIDTH) every frame packed as a trajectory sample."""
+    def _tables(self) -> tuple[list, list]:
+        """Per character, every frame's (position, direction, velocity) as Python complex numbers,
+        and every frame's speed: for the per-character Python of `window_parts`."""
         b, length = self.speed.shape
-        return np.concatenate([self.track.reshape(b, length, 6), self.speed[..., None], self.styles], axis=-1)
+        vectors = [[tuple(v) for v in rows] for rows in self.track.reshape(b, length, 6).view(np.complex128).tolist()]
+        return vectors, self.speed.tolist()
 
     @cached_property
-    def _table(self) -> list[list[list[float]]]:
-        """`packed` as nested lists (B, L, TRAJ_IN_WIDTH floats), for `window_rows`."""
-        return self.packed.tolist()
+    def blended_styles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(B, STYLE_PAD + S, 6, 9) the styles of the buffer's kept points (the root and its
+        future) after each step's blend and (B, STYLE_PAD + S) the root's style gate, for the S
+        steps the signal's length allows: index STYLE_PAD + k after step k, STYLE_PAD - 1 before
+        the first (the authored styles at the kept offsets), and that first state before it too,
+        so the past of the first steps reads it. The styles follow the clock, not the character,
+        so they are known before the rollout."""
+        steps = self.speed.shape[1] - FUTURE_FRAMES
+        styles = np.empty((len(self.speed), STYLE_PAD + steps, len(KEPT_OFFSETS), NUM_STYLES))
+        blended = self.styles[:, KEPT_OFFSETS]
+        styles[:, :STYLE_PAD] = blended[:, None]
+        for k in range(steps):
+            blended = blended + STYLE_BLEND * (self.styles[:, k:k + FUTURE_FRAMES + 1:SAMPLE_STRIDE] - blended)
+            styles[:, STYLE_PAD + k] = blended
+        return styles, style_gate(styles[:, :, 0])
 
     @cached_property
     def _segments(self) -> tuple[np.ndarray, ...]:
@@ -266,68 +277,80 @@ class TrajectoryBuffer:
     blended toward the authored point at its offset, moves and turns with the root, and is
     corrected toward the prediction at its offset), and the network reads only every tenth, so the
     45 future points between those never feed back and are not kept; the past is the roots of the
-    last 60 steps. Each point is a row of TRAJ_IN_WIDTH floats packed as a trajectory sample of the
-    network's input (`features.SAMPLE_POS` ...).
+    last 60 steps.
 
-    Characters are stepped one by one in Python floats: a step is a few hundred float operations
-    per character, which cost less than numpy's overhead per call on such small arrays."""
+    A point is its position, direction and velocity, Python complex numbers x + iz (turning a
+    ground vector into or out of a root frame is one multiplication, `to_local_factor`), and its
+    speed, stepped one character at a time: a few dozen complex operations cost less than numpy's
+    overhead per call on such small arrays. Its styles follow the clock alone and are read from
+    the authored signal (`AuthoredSignal.blended_styles`)."""
 
     def __init__(self, authored: AuthoredSignal):
-        start = [[row.copy() for row in rows] for rows in authored.window_rows(0, offsets=KEPT_OFFSETS)]
-        self.points = []   # per character: the root and the kept future points (+10 .. +50 frames)
-        self.past = []     # per character: the roots of the last BUFFER_ROOT steps, oldest first
-        for rows in start:
-            root = rows[0]
-            # The past stands still at the first point; the future starts as the authored future.
-            still = root[:SAMPLE_VEL.start] + [0.0] * (SAMPLE_SPEED + 1 - SAMPLE_VEL.start) + root[SAMPLE_STYLES]
-            self.past.append(deque([still] * BUFFER_ROOT, maxlen=BUFFER_ROOT))
-            root[SAMPLE_VEL] = [0.0, 0.0]
-            self.points.append(rows)
-        self.travel = [0.0] * len(start)
+        # The future starts as the authored future, the root standing still at the first point.
+        vectors, speeds = authored.window_parts(0, offsets=KEPT_OFFSETS)
+        self.points = [[[*v, s] for v, s in zip(rows, row_speeds)] for rows, row_speeds in zip(vectors, speeds)]
+        for points in self.points:  # per character: [position, direction, velocity, speed] of each point
+            points[0][VEL] = 0j
+        still = [(points[0][POS], points[0][DIR], 0j, 0.0) for points in self.points]
+        self.past = [deque([root] * BUFFER_ROOT, maxlen=BUFFER_ROOT) for root in still]
+        self.travel = [0.0] * len(self.points)
+        self.styles, gates = authored.blended_styles
+        self.gates = gates.tolist()
+        self.step = 0  # the loop's step this state enters
 
     def roots(self) -> tuple[np.ndarray, np.ndarray]:
-        """(B, 2) each root's position and (B, 2) its facing."""
-        rows = np.array([points[0][:SAMPLE_VEL.start] for points in self.points])
-        return rows[:, SAMPLE_POS], rows[:, SAMPLE_DIR]
+        """(B, 2) each root's position and (B, 2) its facing, as (x, z)."""
+        return _positions_and_facings([points[0] for points in self.points])
 
     def previous_roots(self) -> tuple[np.ndarray, np.ndarray]:
         """`roots` one step ago (buffer index 59)."""
-        rows = np.array([past[-1][:SAMPLE_VEL.start] for past in self.past])
-        return rows[:, SAMPLE_POS], rows[:, SAMPLE_DIR]
+        return _positions_and_facings([past[-1] for past in self.past])
 
-    def blend_toward(self, authored: list, control: list[float]) -> None:
-        """Pull the root's speed and styles and the future toward this frame's authored window at
-        the kept points (`AuthoredSignal.window_rows` at KEPT_OFFSETS), by `control` (tau) per
-        character."""
-        for b, (points, target, control) in enumerate(zip(self.points, authored, control)):
-            root, now = points[0], target[0]
-            speed = math.sqrt(now[4] * now[4] + now[5] * now[5])
-            self.travel[b] = min(speed / TRAVEL_SPEED, 1.0)
-            w = control * max(style_gate(root[SAMPLE_STYLES]), self.travel[b])
-            w_vel = w * _velocity_follow(speed)
-            root[6] += w * (now[6] - root[6])  # the root itself moves only by the network's root motion
-            _blend_styles(root, now)
-            for p, a in zip(points[1:], target[1:]):
-                p[0] += w * (a[0] - p[0])
-                p[1] += w * (a[1] - p[1])
-                p[2], p[3] = _unit(p[2] + w * (a[2] - p[2]), p[3] + w * (a[3] - p[3]))
-                p[4] += w_vel * (a[4] - p[4])
-                p[5] += w_vel * (a[5] - p[5])
-                p[6] += w * (a[6] - p[6])
-                _blend_styles(p, a)
+    def last_step_transform(self) -> tuple[np.ndarray, np.ndarray]:
+        """(B, 3, 3) R and (B, 1, 3) t that take a network-frame point p relative to the root one
+        step ago (buffer index 59) to p @ R + t relative to the current root (index 60)."""
+        rotations, offsets = [], []
+        for past, points in zip(self.past, self.points):
+            (before, before_facing), (here, facing) = past[-1][:2], points[0][:2]
+            to_here = to_local_factor(facing)
+            turn, shift = to_world_factor(before_facing) * to_here, (before - here) * to_here
+            rotations.append(((turn.real, 0.0, turn.imag), (0.0, 1.0, 0.0), (-turn.imag, 0.0, turn.real)))
+            offsets.append(((shift.real, 0.0, shift.imag),))
+        return np.array(rotations), np.array(offsets)
+
+    def blend_toward(self, authored: tuple, control: list[float]) -> None:
+        """Pull the root's speed and the future toward this step's authored window at the kept
+        points (`AuthoredSignal.window_parts` at KEPT_OFFSETS), by `control` (tau) per character.
+        (The root's position, direction and velocity move only by the network's root motion.)"""
+        before = STYLE_PAD + self.step - 1  # the styles' state before this step's blend
+        for b, (points, targets, target_speeds, control) in enumerate(zip(self.points, *authored, control)):
+            now_speed = abs(targets[0][VEL])
+            self.travel[b] = travel = min(now_speed / TRAVEL_SPEED, 1.0)
+            w = control * max(self.gates[b][before], travel)
+            w_vel = w * _velocity_follow(now_speed)
+            root = points[0]
+            root[SPEED] += w * (target_speeds[0] - root[SPEED])
+            for p, (position, direction, velocity), speed in zip(points[1:], targets[1:], target_speeds[1:]):
+                p[POS] += w * (position - p[POS])
+                p[DIR] = _unit(p[DIR] + w * (direction - p[DIR]))
+                p[VEL] += w_vel * (velocity - p[VEL])
+                p[SPEED] += w * (speed - p[SPEED])
 
     def network_samples(self) -> np.ndarray:
         """(B, 12, TRAJ_IN_WIDTH) the network's trajectory samples relative to the current root."""
-        out = []
+        values = []  # per character and sample: position, direction, velocity, speed
         for past, points in zip(self.past, self.points):
-            px, pz, fx, fz = points[0][:4]
-            rows = []
-            for r in [past[i] for i in _PAST_SAMPLES] + points:
-                x, z = r[0] - px, r[1] - pz  # v @ frame_matrix(facing): into the root's frame
-                rows.append([x * fz - z * fx, x * fx + z * fz, r[2] * fz - r[3] * fx, r[2] * fx + r[3] * fz,
-                             r[4] * fz - r[5] * fx, r[4] * fx + r[5] * fz, *r[6:]])
-            out.append(rows)
-        return np.array(out)
+            here, to_local = points[0][POS], to_local_factor(points[0][DIR])
+            for p, d, v, s in [past[i] for i in _PAST_SAMPLES] + points:
+                values += ((p - here) * to_local, d * to_local, v * to_local, s)
+        b = len(self.points)
+        samples = np.empty((b, 2 * len(KEPT_OFFSETS), TRAJ_IN_WIDTH))
+        packed = np.array(values, dtype=np.complex128).view(np.float64).reshape(b, len(samples[0]), -1)
+        samples[..., :SAMPLE_STYLES.start] = packed[..., :SAMPLE_STYLES.start]
+        k = STYLE_PAD + self.step
+        samples[:, :ROOT_SAMPLE, SAMPLE_STYLES] = self.styles[:, k - BUFFER_ROOT:k:SAMPLE_STRIDE, 0]
+        samples[:, ROOT_SAMPLE:, SAMPLE_STYLES] = self.styles[:, k]
+        return samples
 
     def advance(self, root_motion: np.ndarray, predicted: np.ndarray, correction: list[float]) -> None:
         """Apply one network step, correcting the future by `correction` (rho) per character.
@@ -337,59 +360,69 @@ class TrajectoryBuffer:
         direction, velocity) in the new root frame: the output's trajectory block as it is. The
         kept future points are its samples 1 .. 5.
         """
-        for b, (motion, pred, past, points, correction) in enumerate(zip(
-                root_motion.tolist(), predicted.tolist(), self.past, self.points, correction)):
+        n = len(predicted)
+        predicted = np.ascontiguousarray(predicted).view(np.complex128).reshape(n, -1, 3).tolist()
+        after = STYLE_PAD + self.step  # the styles' state after this step's blend
+        for b, (motion, samples, past, points, correction) in enumerate(zip(
+                root_motion.tolist(), predicted, self.past, self.points, correction)):
             root = points[0]
-            gate = max(style_gate(root[SAMPLE_STYLES]), self.travel[b])
-            past.append(root.copy())  # the past shifts by a frame (the oldest drops out)
-            sx, yaw, sz = (m * (gate / FPS) for m in motion)
-            c, s = math.cos(yaw), math.sin(yaw)
-            fx, fz = root[2], root[3]
-            dx, dz = sx * fz + sz * fx, sz * fz - sx * fx  # the step into the world
-            nx, nz = _unit(c * fx + s * fz, c * fz - s * fx)  # the new facing
-            root[0] += dx
-            root[1] += dz
-            root[2:6] = nx, nz, dx * FPS, dz * FPS
+            gate = max(self.gates[b][after], self.travel[b])
+            past.append(tuple(root))  # the past shifts by a frame (the oldest drops out)
+            sideways, yaw, forward = (m * (gate / FPS) for m in motion)
+            step = complex(sideways, forward)
+            turned = complex(math.cos(yaw), -math.sin(yaw))  # a ground vector times this: turned by the yaw
+            moved = step * to_world_factor(root[DIR])
+            root[POS] += moved
+            root[DIR] = _unit(root[DIR] * turned)
+            root[VEL] = moved * FPS
             # The future moves and turns with the root (the step seen from the new root frame),
-            # then is corrected toward the network's prediction; the new frame to the world:
-            # v -> (v0 nz + v1 nx, v1 nz - v0 nx).
-            ex, ez = sx * nz + sz * nx, sz * nz - sx * nx
+            # then is corrected toward the network's prediction, brought into the world.
+            to_world = to_world_factor(root[DIR])
+            shift = step * to_world
             g = correction * gate
-            for j, p in enumerate(points[1:], start=1):
-                p[0] += ex
-                p[1] += ez
-                p[2], p[3] = c * p[2] + s * p[3], c * p[3] - s * p[2]
-                p[4] += ex * FPS
-                p[5] += ez * FPS
-                q0, q1, q2, q3, q4, q5 = pred[6 * j:6 * j + 6]
-                vx, vz = q4 * nz + q5 * nx, q5 * nz - q4 * nx
-                ux, uz = _unit(q2 * nz + q3 * nx, q3 * nz - q2 * nx)
+            for p, (position, direction, velocity) in zip(points[1:], samples[1:]):
+                position, direction, velocity = position * to_world, direction * to_world, velocity * to_world
+                moved_position = p[POS] + shift
                 # The predicted position, smoothed against the point's own moved one plus the velocity.
-                qx = 0.5 * (p[0] + vx / FPS) + 0.5 * (q0 * nz + q1 * nx + root[0])
-                qz = 0.5 * (p[1] + vz / FPS) + 0.5 * (q1 * nz - q0 * nx + root[1])
-                p[0] += g * (qx - p[0])
-                p[1] += g * (qz - p[1])
-                p[2], p[3] = _unit(p[2] + g * (ux - p[2]), p[3] + g * (uz - p[3]))
-                p[4] += g * (vx - p[4])
-                p[5] += g * (vz - p[5])
+                smoothed = 0.5 * (moved_position + velocity / FPS) + 0.5 * (position + root[POS])
+                p[POS] = moved_position + g * (smoothed - moved_position)
+                turned_direction = p[DIR] * turned
+                p[DIR] = _unit(turned_direction + g * (_unit(direction) - turned_direction))
+                moved_velocity = p[VEL] + shift * FPS
+                p[VEL] = moved_velocity + g * (velocity - moved_velocity)
+        self.step += 1
 
     def snapshot(self) -> tuple:
-        """The buffer's state, for `restore`."""
-        return ([[row.copy() for row in points] for points in self.points], [deque(past, maxlen=BUFFER_ROOT)
-                                                                            for past in self.past], list(self.travel))
+        """The buffer's state, for `restore` (on a buffer of the same authored styles up to here)."""
+        return ([[list(p) for p in points] for points in self.points],
+                [deque(past, maxlen=BUFFER_ROOT) for past in self.past], list(self.travel), self.step)
 
     def restore(self, snapshot: tuple) -> None:
-        points, past, travel = snapshot
-        self.points = [[row.copy() for row in rows] for rows in points]
+        points, past, travel, self.step = snapshot
+        self.points = [[list(p) for p in rows] for rows in points]
         self.past = [deque(rows, maxlen=BUFFER_ROOT) for rows in past]
         self.travel = list(travel)
 
 
-def _blend_styles(point: list, authored: list) -> None:
-    """Styles follow the clock almost at once. A blend of normalised style vectors stays normalised."""
-    for i in range(SAMPLE_STYLES.start, TRAJ_IN_WIDTH):
-        point[i] += STYLE_BLEND * (authored[i] - point[i])
+def _unit(v: complex) -> complex:
+    """One ground direction at unit length; a zero vector stays zero."""
+    return v / max(abs(v), 1e-9)
 
 
-KEPT_OFFSETS = (0, *SAMPLED_FUTURE)  # the root and the kept future points
+def _velocity_follow(speed: float) -> float:
+    """How much of the authored velocity the future follows: 1 up to the first of FAST_SPEEDS,
+    falling linearly to FAST_VELOCITY_FOLLOW at the second."""
+    low, high = FAST_SPEEDS
+    return 1.0 + (FAST_VELOCITY_FOLLOW - 1.0) * min(max((speed - low) / (high - low), 0.0), 1.0)
+
+
+def _positions_and_facings(roots: list) -> tuple[np.ndarray, np.ndarray]:
+    """(B, 2) positions and (B, 2) facings, as (x, z), of points' (position, direction, ...)."""
+    xz = np.array([root[:2] for root in roots], dtype=np.complex128).view(np.float64)
+    return xz[:, :2], xz[:, 2:]
+
+
+KEPT_OFFSETS = np.array([0, *SAMPLED_FUTURE])  # the root and the kept future points
+STYLE_PAD = BUFFER_ROOT + 1  # `AuthoredSignal.blended_styles`' index of the state after step 0
+SPEED = 3  # a point's speed, after its POS, DIR, VEL vectors
 _PAST_SAMPLES = SAMPLE_BUFFER_INDICES[:ROOT_SAMPLE].tolist()  # the network's past samples: buffer indices 0, 10, .. 50

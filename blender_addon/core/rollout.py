@@ -128,6 +128,8 @@ class _Records:
     def __init__(self, n: int, frames: int):
         self.root = np.empty((n, frames, 2))
         self.facing = np.empty((n, frames, 2))
+        # Position, forward and up of each bone, relative to the root of the frame before (the
+        # first frame's: its own), as the loop keeps them.
         self.bones = np.empty((n, frames, skeleton.NUM_BONES, 3, 3))
         self.contacts = np.zeros((n, frames, len(skeleton.CONTACT_SITES)))  # raw: contact_smoothstep later
 
@@ -140,16 +142,12 @@ class _Records:
 def _start(authored: AuthoredSignal) -> tuple[TrajectoryBuffer, np.ndarray]:
     """The trajectory buffer and the bone state before the first step: standing at the first
     point, facing along the path. The bone state is one array (B, 27, 4, 3): position, forward,
-    up, velocity per bone, as in the features."""
+    up, velocity per bone relative to the root a step before the current one (the buffer's index
+    59), as the network reads them."""
     buffer = TrajectoryBuffer(authored)
-    n = len(authored.frames)
     stand_pos, stand_rot = skeleton.standing_pose()
-    position, facing = buffer.roots()
-    start = root_matrix(facing)[:, None]
-    bones = np.zeros((n, skeleton.NUM_BONES, 4, 3))
-    bones[:, :, 0] = stand_pos @ np.swapaxes(start, -1, -2)[:, 0] + ground3(position)[:, None]
-    world_rot = start @ stand_rot
-    bones[:, :, 1], bones[:, :, 2] = world_rot[..., :, 2], world_rot[..., :, 1]
+    bones = np.zeros((len(authored.frames), skeleton.NUM_BONES, 4, 3))
+    bones[:, :, 0], bones[:, :, 1], bones[:, :, 2] = stand_pos, stand_rot[..., :, 2], stand_rot[..., :, 1]
     return buffer, bones
 
 
@@ -160,34 +158,27 @@ def _roll(engine, authored: AuthoredSignal, buffer: TrajectoryBuffer, bones: np.
     frames. snapshots: filled with the state entering every SNAPSHOT_EVERY-th step (`_Snapshot`)."""
     n = len(bones)
     control, correction = (np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).tolist() for v in (control, correction))
-    # The root frame before this step: the bones go in relative to it, the trajectory relative
-    # to the current one, which is the next step's previous one.
-    position, facing = buffer.previous_roots()
-    previous, previous_origin = root_matrix(facing)[:, None], ground3(position)[:, None]
-    position, facing = buffer.roots()
+    position, _ = buffer.roots()
     for k in range(first, frames - 1):
         if snapshots is not None and k % SNAPSHOT_EVERY == 0 and k not in snapshots:
             snapshots[k] = _Snapshot.take(buffer, bones)
-        buffer.blend_toward(authored.window_rows(k, position, KEPT_OFFSETS), control)
-
-        local = bones.copy()
-        local[:, :, 0] -= previous_origin
-        y = engine.run(encode_packed_input(buffer.network_samples(), local @ previous))
-        if not np.isfinite(y).all():  # an unstable model: stop before the state turns to NaNs
+        buffer.blend_toward(authored.window_parts(k, position, KEPT_OFFSETS), control)
+        y = engine.run(encode_packed_input(buffer.network_samples(), bones))
+        if not np.isfinite(y.sum()):  # an unstable model: stop before the state turns to NaNs
             raise ModelError(f"The model's output stopped being finite {k / FPS:.1f} s into the path: "
                              "the model is unstable, so nothing was synthesised.")
         y = y.astype(np.float64)
-
-        current, origin = root_matrix(facing)[:, None], ground3(position)[:, None]
+        rotation, offset = buffer.last_step_transform()
         buffer.advance(y[:, OUTPUT.root], y[:, OUTPUT.traj], correction)
         position, facing = buffer.roots()
 
-        # Pose: predicted relative to the root before this step (its axes unit vectors, as every
-        # engine's features.unit_axes makes them); positions smoothed against their
-        # velocity-integrated previous values.
-        predicted = y[:, OUTPUT.bones].reshape(n, skeleton.NUM_BONES, 4, 3) @ np.swapaxes(current, -1, -2)
-        predicted[:, :, 0] = 0.5 * (bones[:, :, 0] + predicted[:, :, 3] / FPS) + 0.5 * (predicted[:, :, 0] + origin)
-        bones, previous, previous_origin = predicted, current, origin
+        # Pose: predicted relative to the root before this step's move (its axes unit vectors, as
+        # every engine's features.unit_axes makes them), which is what the next step reads;
+        # positions smoothed against their velocity-integrated previous values.
+        predicted = y[:, OUTPUT.bones].reshape(bones.shape)
+        predicted[:, :, 0] = 0.5 * (bones[:, :, 0] @ rotation + offset + predicted[:, :, 0]
+                                    + predicted[:, :, 3] * (1.0 / FPS))
+        bones = predicted
         records.root[:, k + 1], records.facing[:, k + 1] = position, facing
         records.bones[:, k + 1] = bones[:, :, :3]
         records.contacts[:, k + 1] = y[:, OUTPUT.contacts]
@@ -209,10 +200,14 @@ def _network_motion(authored: AuthoredSignal, records: _Records, b: int, duratio
     (frame by frame, so frames before `first` may come from `reuse`, a motion of the same records)."""
     f = int(authored.frames[b])
     height = authored.height[b, :f]
-    positions = records.bones[b, first:f, :, 0].copy()
+    # Frame j's bones are relative to the root of frame j - 1 (the first frame's to its own).
+    frame_of = np.maximum(np.arange(first, f) - 1, 0)
+    local = records.bones[b, first:f]
+    world = (local.reshape(len(local), -1, 3) @ np.swapaxes(root_matrix(records.facing[b, frame_of]), -1, -2)
+             ).reshape(local.shape)
+    positions = world[:, :, 0] + ground3(records.root[b, frame_of])[:, None]
     positions[..., 1] += height[first:, None]  # flat-ground network, lifted onto the path's height
-    positions, rotations = skeleton.conform(positions, matrix_from_axes(records.bones[b, first:f, :, 1],
-                                                                        records.bones[b, first:f, :, 2]))
+    positions, rotations = skeleton.conform(positions, matrix_from_axes(world[:, :, 1], world[:, :, 2]))
     if first:
         positions = np.concatenate([reuse.positions[:first], positions])
         rotations = np.concatenate([reuse.rotations[:first], rotations])

@@ -50,12 +50,13 @@ def euler_zxy_matrix(degrees: np.ndarray) -> np.ndarray:
 def matrix_from_axes(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
     """The rotation whose local +Z is `forward` and local +Y is `up` orthogonalised against it."""
     z = normalize(forward)
-    x = np.cross(up, z)
+    x = _cross(up, z)
     # When up is (nearly) parallel to forward, any x orthogonal to z will do.
-    spare = np.cross(_orthogonal_helper(z), z)
-    x = np.where(np.linalg.norm(x, axis=-1, keepdims=True) > 1e-6, x, spare)
+    parallel = np.sum(x * x, axis=-1) <= 1e-12
+    if parallel.any():
+        x = np.where(parallel[..., None], _cross(_orthogonal_helper(z), z), x)
     x = normalize(x)
-    return np.stack([x, np.cross(z, x), z], axis=-1)
+    return np.stack([x, _cross(z, x), z], axis=-1)
 
 
 def _orthogonal_helper(v: np.ndarray) -> np.ndarray:
@@ -64,15 +65,38 @@ def _orthogonal_helper(v: np.ndarray) -> np.ndarray:
 
 
 def swing_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation turning direction `a` onto direction `b`."""
+    """The smallest rotation turning direction `a` onto direction `b`: with unit a, b,
+    v = a x b and k = 1 / (1 + a . b), I + [v]x + k [v]x^2 (no angle needed; v = a x (a + b) and
+    1 + a . b = |a + b|^2 / 2 stay accurate as b nears -a); a half turn, I + 2 [u]x^2, about an
+    axis u orthogonal to `a` where they oppose."""
     a, b = normalize(a), normalize(b)
-    axis = np.cross(a, b)
-    sin = np.linalg.norm(axis, axis=-1)
-    cos = np.sum(a * b, axis=-1)
-    # Antiparallel: any axis orthogonal to a.
-    ortho = np.cross(a, _orthogonal_helper(a))
-    axis = np.where((sin < 1e-9)[..., None], ortho, axis)
-    return axis_angle_matrix(axis, np.arctan2(sin, cos))
+    both = a + b
+    v = _cross(a, both)
+    twice = np.sum(both * both, axis=-1)  # 2 (1 + a . b)
+    opposed = twice < 1e-18
+    axis = v  # of the [.]x^2 term
+    if opposed.any():
+        axis = np.where(opposed[..., None], normalize(_cross(a, _orthogonal_helper(a))), v)
+        v = np.where(opposed[..., None], 0.0, v)
+        twice = np.where(opposed, 1.0, twice)
+    k = 2.0 / twice
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
+    kx, ky, kz = k * x, k * y, k * z
+    m = np.empty(v.shape + (3,))
+    m[..., 0, 0], m[..., 1, 1], m[..., 2, 2] = 1.0 - ky * y - kz * z, 1.0 - kx * x - kz * z, 1.0 - kx * x - ky * y
+    m[..., 0, 1], m[..., 1, 0] = kx * y - v[..., 2], kx * y + v[..., 2]
+    m[..., 0, 2], m[..., 2, 0] = kx * z + v[..., 1], kx * z - v[..., 1]
+    m[..., 1, 2], m[..., 2, 1] = ky * z - v[..., 0], ky * z + v[..., 0]
+    return m
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b along the last axis (np.cross, without its per-call overhead)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def quat_from_matrix(m: np.ndarray) -> np.ndarray:

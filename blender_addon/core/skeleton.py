@@ -76,6 +76,24 @@ MIRROR_PAIRS = tuple((i, int(j)) for i, j in enumerate(MIRROR_INDEX) if i < j)
 # A child that defines each joint's bone direction (None: several children or an end site).
 CHILDREN = tuple(tuple(int(c) for c in np.flatnonzero(PARENTS == j)) for j in range(NUM_BONES))
 PRIMARY_CHILD = tuple(c[0] if len(c) == 1 and np.linalg.norm(OFFSETS[c[0]]) > 0 else None for c in CHILDREN)
+_PARENT_OR_ROOT = np.maximum(PARENTS, 0)
+
+
+def _chains() -> np.ndarray:
+    """(27, 27) 1 at [j, i] where joint i is j or one of its ancestors below the hips: a joint is
+    the hips plus the (world-turned) offsets of the bones along its chain."""
+    chains = np.zeros((NUM_BONES, NUM_BONES))
+    for joint in range(NUM_BONES):
+        link = joint
+        while PARENTS[link] >= 0:
+            chains[joint, link] = 1.0
+            link = PARENTS[link]
+    return chains
+
+
+_CHAINS = _chains()
+_SWUNG = [j for j, child in enumerate(PRIMARY_CHILD) if child is not None]  # the joints `conform` swings
+_SWUNG_CHILD = [PRIMARY_CHILD[j] for j in _SWUNG]
 
 # Standing pose (local rotations, BVH ZXY Euler degrees) with the root at the
 # origin facing +Z; the hips' value is relative to that root.
@@ -124,6 +142,16 @@ def forward_kinematics(root_position: np.ndarray, local_rotations: np.ndarray,
     return positions, rotations
 
 
+def rigid_pose(hips: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`forward_kinematics(hips, local_from_world(rotations))` from the hips' world position
+    (..., 3) and every joint's world rotation (..., 27, 3, 3): the skeleton's joint positions
+    (..., 27, 3) posed by those rotations, and the rotations (which forward kinematics would only
+    give back). Each bone turned into the world at once, the joints are sums along their chains."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    bones = (rotations[..., _PARENT_OR_ROOT, :, :] @ OFFSETS[:, :, None])[..., 0]
+    return np.asarray(hips, dtype=np.float64)[..., None, :] + _CHAINS @ bones, rotations
+
+
 def local_from_world(rotations: np.ndarray) -> np.ndarray:
     """Each joint's rotation relative to its parent; the hips keep their world rotation."""
     parent_rot = rotations[..., np.maximum(PARENTS, 0), :, :]
@@ -170,10 +198,9 @@ def conform(positions: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, n
     any rig with these offsets, which is what a keyframed bake needs.
     """
     rotations = np.array(rotations, dtype=np.float64)
-    for j, child in enumerate(PRIMARY_CHILD):
-        if child is None:
-            continue
-        bone_now = rotations[..., j, :, :] @ OFFSETS[child]
-        bone_target = positions[..., child, :] - positions[..., j, :]
-        rotations[..., j, :, :] = swing_matrix(bone_now, bone_target) @ rotations[..., j, :, :]
-    return forward_kinematics(positions[..., ROOT, :], local_from_world(rotations))
+    # Each joint is swung on its own (by its own rotation and the predicted positions): all at once.
+    swung = rotations[..., _SWUNG, :, :]
+    bone_now = (swung @ OFFSETS[_SWUNG_CHILD][..., None])[..., 0]
+    bone_target = positions[..., _SWUNG_CHILD, :] - positions[..., _SWUNG, :]
+    rotations[..., _SWUNG, :, :] = swing_matrix(bone_now, bone_target) @ swung
+    return rigid_pose(positions[..., ROOT, :], rotations)
