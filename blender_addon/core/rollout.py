@@ -223,26 +223,26 @@ def _rollout(engine, timelines, control, correction, report_every: int, settle: 
     control, correction = (np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for v in (control, correction))
     groups = pack_groups(n, workers)
     if len(groups) == 1:
-        records = yield from _roll_all(engine, authored, control, correction, report_every)
-        return [_network_motion(authored, records, b, durations[b]) for b in range(n)]
-    parts = [(authored.select(g), control[g], correction[g]) for g in groups]
+        return (yield from _roll_motions(engine, authored, control, correction, durations, report_every))
+    parts = [(authored.select(g), control[g], correction[g], [durations[b] for b in g]) for g in groups]
     done = yield from _roll_in_threads(engine, parts, report_every)
     motions = [None] * n
-    for g, (part, _, _), records in zip(groups, parts, done):
-        for local, b in enumerate(g):
-            motions[b] = _network_motion(part, records, local, durations[b])
+    for g, group_motions in zip(groups, done):
+        for b, motion in zip(g, group_motions):
+            motions[b] = motion
     return motions
 
 
-def _roll_all(engine, authored: AuthoredSignal, control, correction, report_every: int):
+def _roll_motions(engine, authored: AuthoredSignal, control, correction, durations: list[float],
+                  report_every: int):
     """The rollout of every character of `authored` in one batch from the start: yields the
-    fraction done every `report_every` frames and returns the records."""
+    fraction done every `report_every` frames and returns their motions (`_network_motion`)."""
     frames = int(authored.frames.max())
     buffer, bones = _start(authored)
     records = _Records(len(authored.frames), frames)
     _first_records(buffer, bones, records)
     yield from _roll(engine, authored, buffer, bones, records, 0, frames, control, correction, report_every)
-    return records
+    return [_network_motion(authored, records, b, duration) for b, duration in enumerate(durations)]
 
 
 # The network gives a character bit for bit the same output in a batch of any size from two up
@@ -268,8 +268,9 @@ def pack_groups(n: int, workers: int) -> list[list[int]]:
 
 
 def _roll_in_threads(engine, parts: list[tuple], report_every: int):
-    """`_roll_all` of each (authored, control, correction) part in a thread of its own: yields the
-    fraction of all the frames done and returns each part's records. Closing the generator stops
+    """`_roll_motions` of each (authored, control, correction, durations) part in a thread of its
+    own (the skeleton fit too: numpy lets go of Python's lock on its large arrays): yields the
+    fraction of all the frames done and returns each part's motions. Closing the generator stops
     the threads; an error in one stops the others and is raised here."""
     weights = np.array([float(part[0].frames.max()) for part in parts])
     weights /= weights.sum()
@@ -278,7 +279,7 @@ def _roll_in_threads(engine, parts: list[tuple], report_every: int):
 
     def work(i: int) -> None:
         try:
-            steps = _roll_all(engine, *parts[i], report_every)
+            steps = _roll_motions(engine, *parts[i], report_every)
             while not stop.is_set():
                 try:
                     fractions[i] = next(steps)
