@@ -170,7 +170,7 @@ def _bench(args) -> None:
           f"{throughput[1] / 60:.1f}x real time at 60 fps (DESIGN target: 1000 frames/s, "
           f"{throughput[1] / 1000:.2f}x of it); {args.wolves} wolves batched give {throughput[args.wolves] / throughput[1]:.1f}x "
           f"the character-frames/s of 1 wolf")
-    _bench_engine(engine, args)
+    _bench_engine(engine, args, network_ms)
     print("keyframe writing (the fast key writer against keyframe_insert) is measured inside Blender: "
           "python tests/run_in_blender.py --bench")
 
@@ -236,11 +236,15 @@ ENGINE_RUNS = 3
 FILED = {"1 wolf": "1,027 wolf-frames/s", "pack": "1,921 wolf-frames/s (8 wolves)",
          "per frame": "network 0.25 ms, the numpy work around it 0.55 ms",
          "end": "15-16%", "middle": "61-68%"}
+# A frame of the engine in network calls of its batch (a ratio the machine's load mostly cancels
+# from): on 2026-12-18 one wolf's frame was 0.8 ms against a 0.25 ms call, and the targets (2,500
+# frames/s, 8,000 wolf-frames/s for 8) at that day's calls (0.25 ms; about 1 ms for 8) are:
+FILED_CALLS = {"1 wolf": (3.2, 1.6), "pack": (4.2, 1.0)}
 
 
-def _bench_engine(engine, args) -> None:
+def _bench_engine(engine, args, network_ms: dict[int, float]) -> None:
     """The engine alone (the rollout, without post-processing), per stage, and the live preview's
-    refresh after an edit."""
+    refresh after an edit; network_ms: the network's time per character-frame by batch size."""
     from .rollout import available_workers, pack_groups, synthesize, synthesize_cached
     from .timeline import Timeline
     threads = available_workers(args.threads)
@@ -252,10 +256,13 @@ def _bench_engine(engine, args) -> None:
         seconds = min(_timed(lambda: synthesize(engine, timelines, fps=60, post_process=False, workers=workers))
                       for _ in range(ENGINE_RUNS))
         groups = len(pack_groups(wolves, workers))
+        which = "1 wolf" if wolves == 1 else "pack"
+        calls = seconds / frames * wolves * 1e3 / (network_ms[wolves] * wolves)  # per frame of the whole pack
         print(f"engine (rollout without post-processing), {wolves} wolf/wolves"
               f"{f' in {groups} groups on {groups} threads' if groups > 1 else ''}: {frames / seconds:.0f} wolf-frames/s, "
-              f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000}; "
-              f"2026-12-18: {FILED['1 wolf' if wolves == 1 else 'pack']})")
+              f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000}; 2026-12-18: {FILED[which]}); "
+              f"a frame costs {calls:.2f} network calls of {wolves} (2026-12-18: {FILED_CALLS[which][0]}; "
+              f"the target at that day's calls: {FILED_CALLS[which][1]})")
     costs = _stage_costs(engine, _bench_path(args.seconds, 0))
     print("per frame, one wolf: " + ", ".join(f"{name} {ms:.3f} ms" for name, ms in costs.items())
           + f" (2026-12-18: {FILED['per frame']})")
