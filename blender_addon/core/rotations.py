@@ -12,9 +12,12 @@ _EPS = 1e-9
 def normalize(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> np.ndarray:
     """Unit vectors along the last axis; near-zero vectors become `fallback`."""
     v = np.asarray(v, dtype=np.float64)
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    fb = np.broadcast_to(np.asarray(fallback, dtype=np.float64)[: v.shape[-1]], v.shape)
-    return np.where(n > _EPS, v / np.maximum(n, _EPS), fb)
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
+    out = v / np.maximum(n, _EPS)
+    short = n[..., 0] <= _EPS
+    if short.any():
+        out[short] = np.asarray(fallback, dtype=np.float64)[: v.shape[-1]]
+    return out
 
 
 def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
