@@ -4,7 +4,7 @@ import pytest
 
 from blender_addon.core import axes, features, skeleton
 from blender_addon.core.rotations import (make_continuous, matrix_from_axes, matrix_from_quat, quat_from_matrix,
-                                          slerp)
+                                          slerp, swing_matrix)
 
 
 def _random_input(rng, batch=()):
@@ -141,6 +141,22 @@ def test_quaternions_round_trip_and_stay_continuous():
     assert np.allclose(np.abs(np.sum(mid * q, -1)), 1.0)
     m = matrix_from_axes(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]))  # degenerate: up parallel
     assert np.isfinite(m).all() and np.linalg.det(m) == pytest.approx(1.0)
+
+
+def test_swing_is_the_smallest_proper_rotation_even_for_opposed_directions():
+    rng = np.random.default_rng(11)
+    a, b = rng.normal(size=(200, 3)), rng.normal(size=(200, 3))
+    b[0], b[1], b[2] = -a[0], -a[1] * 3 + 1e-7, a[2] * 2  # opposed, nearly opposed, parallel
+    a[3], b[3] = (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)
+    m = swing_matrix(a, b)
+    unit_a, unit_b = (v / np.linalg.norm(v, axis=-1, keepdims=True) for v in (a, b))
+    np.testing.assert_allclose((m @ unit_a[..., None])[..., 0], unit_b, atol=1e-9)
+    np.testing.assert_allclose(m @ np.swapaxes(m, -1, -2), np.broadcast_to(np.eye(3), m.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(m), 1.0, atol=1e-12)
+    np.testing.assert_allclose(m[2], np.eye(3), atol=1e-15)
+    # The smallest: the axis a x b stays where it is (away from the opposed pair, where any axis is).
+    axis = np.cross(a[4:], b[4:])
+    np.testing.assert_allclose((m[4:] @ axis[..., None])[..., 0], axis, atol=1e-9)
 
 
 def test_carry_forward_copies_the_pose_future_trajectory_and_root_velocity():

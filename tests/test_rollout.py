@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from blender_addon.core import axes, skeleton
-from blender_addon.core.control_signal import POS, VEL, AuthoredSignal, normalise_styles, style_gate
+from blender_addon.core.control_signal import (KEPT_OFFSETS, POS, STYLE_BLEND, STYLE_PAD, VEL, AuthoredSignal,
+                                               TrajectoryBuffer, normalise_styles, style_gate)
 from blender_addon.core.engine import load_engine
 from blender_addon.core.errors import ModelError
 from blender_addon.core.mann_model import write_stand_in_model
@@ -42,6 +43,29 @@ def test_style_gate_never_produces_nan():
     gate = style_gate(styles)
     assert np.all(np.isfinite(gate)) and gate[2] == 1.0 and gate[0] == 0.0 and gate[3] == 0.0
     assert np.allclose(normalise_styles(np.zeros((2, 9))).sum(-1), 1.0)
+
+
+def test_the_buffer_reads_styles_blended_step_by_step_on_the_clock():
+    """The styles (known before the rollout) are what blending every kept point toward the
+    authored styles at its offset each step gives, and the network's past samples read the
+    root's of 60, 50, .. 10 steps ago (the first state before the first step)."""
+    signal = AuthoredSignal.from_timelines([random_timeline(4), random_timeline(5)])
+    table, gates = signal.blended_styles
+    blended = signal.styles[:, KEPT_OFFSETS]
+    states = {-1: blended}
+    for k in range(130):
+        blended = blended + STYLE_BLEND * (signal.styles[:, k + KEPT_OFFSETS] - blended)
+        states[k] = blended
+    for k in (0, 59, 60, 129):
+        np.testing.assert_array_equal(table[:, STYLE_PAD + k], states[k])
+    np.testing.assert_array_equal(gates[:, STYLE_PAD + 129], style_gate(states[129][:, 0]))
+    buffer = TrajectoryBuffer(signal)
+    for step in (20, 75):
+        buffer.step = step
+        samples = buffer.network_samples()
+        np.testing.assert_array_equal(samples[:, 6:, 7:], states[step])
+        for i, k in enumerate(range(step - 60, step, 10)):
+            np.testing.assert_array_equal(samples[:, i, 7:], states[max(k, -1)][:, 0])
 
 
 def _straight_signal(hold: float = 0.0) -> AuthoredSignal:
