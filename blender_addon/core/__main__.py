@@ -10,6 +10,7 @@ import math
 import os
 import platform
 import sys
+import threading
 import time
 
 # One BLAS thread: on small machines numpy's threaded BLAS makes the numpy engine's
@@ -170,12 +171,29 @@ def _bench(args) -> None:
           f"{throughput[1] / 60:.1f}x real time at 60 fps (DESIGN target: 1000 frames/s, "
           f"{throughput[1] / 1000:.2f}x of it); {args.wolves} wolves batched give {throughput[args.wolves] / throughput[1]:.1f}x "
           f"the character-frames/s of 1 wolf")
-    _bench_engine(engine, args, network_ms)
+    _bench_engine(engine, args)
     print("keyframe writing (the fast key writer against keyframe_insert) is measured inside Blender: "
           "python tests/run_in_blender.py --bench")
 
 
 THESIS_NETWORK_MS = 2.0
+
+
+class _TimedEngine:
+    """An engine that adds up the time of its calls (from any thread)."""
+
+    def __init__(self, inner):
+        self.inner, self.seconds, self.calls = inner, 0.0, 0
+        self._lock = threading.Lock()
+
+    def run(self, x):
+        start = time.perf_counter()
+        try:
+            return self.inner.run(x)
+        finally:
+            with self._lock:
+                self.seconds += time.perf_counter() - start
+                self.calls += 1
 
 
 def _stage_costs(engine, timeline) -> dict[str, float]:
@@ -196,30 +214,21 @@ def _stage_costs(engine, timeline) -> dict[str, float]:
                 spent[stage] += time.perf_counter() - t
         setattr(owner, name, timed)
 
-    class Timed:
-        def __init__(self, inner):
-            self.inner = inner
-
-        def run(self, x):
-            t = time.perf_counter()
-            try:
-                return self.inner.run(x)
-            finally:
-                spent["network"] += time.perf_counter() - t
-
     for name in ("blend_toward", "advance", "network_samples"):
         wrap(control_signal.TrajectoryBuffer, name, "control signal")
     wrap(control_signal.AuthoredSignal, "window_parts", "control signal")
     wrap(rollout, "encode_packed_input", "features")
     try:
         start = time.perf_counter()
-        steps = rollout._rollout(Timed(engine), [timeline], 0.6, 0.6, 1 << 30)
+        network = _TimedEngine(engine)
+        steps = rollout._rollout(network, [timeline], 0.6, 0.6, 1 << 30)
         try:
             while True:
                 next(steps)
         except StopIteration:
             pass
         total = time.perf_counter() - start
+        spent["network"] = network.seconds
     finally:
         for owner, name, original in originals:
             setattr(owner, name, original)
@@ -236,28 +245,37 @@ ENGINE_RUNS = 3
 FILED = {"1 wolf": "1,027 wolf-frames/s", "pack": "1,921 wolf-frames/s (8 wolves)",
          "per frame": "network 0.25 ms, the numpy work around it 0.55 ms",
          "end": "15-16%", "middle": "61-68%"}
-# A frame of the engine in network calls of its batch (a ratio the machine's load mostly cancels
-# from): on 2026-12-18 one wolf's frame was 0.8 ms against a 0.25 ms call, and the targets (2,500
-# frames/s, 8,000 wolf-frames/s for 8) at that day's calls (0.25 ms; about 1 ms for 8) are:
+# A frame of the engine in network calls of 1 or 8 wolves, timed inside the same rollout (a ratio
+# the machine's load mostly cancels from): on 2026-12-18 one wolf's frame was 0.8 ms against a
+# 0.25 ms call, and the targets (2,500 frames/s, 8,000 wolf-frames/s for 8) at that day's calls
+# (0.25 ms; about 1 ms for 8) are:
 FILED_CALLS = {"1 wolf": (3.2, 1.6), "pack": (4.2, 1.0)}
 
 
-def _bench_engine(engine, args, network_ms: dict[int, float]) -> None:
+def _bench_engine(engine, args) -> None:
     """The engine alone (the rollout, without post-processing), per stage, and the live preview's
-    refresh after an edit; network_ms: the network's time per character-frame by batch size."""
+    refresh after an edit."""
     from .rollout import available_workers, pack_groups, synthesize, synthesize_cached
     from .timeline import Timeline
     threads = available_workers(args.threads)
     runs = [(1, 1), (args.wolves, 1)] + ([(args.wolves, threads)] if len(pack_groups(args.wolves, threads)) > 1 else [])
+    call_seconds = {}  # the mean network call of a one-batch rollout, by pack size
     for wolves, workers in runs:
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
         frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
         # The fastest of a few runs: on a shared machine it is the one least disturbed.
-        seconds = min(_timed(lambda: synthesize(engine, timelines, fps=60, post_process=False, workers=workers))
-                      for _ in range(ENGINE_RUNS))
+        fastest = None
+        for _ in range(ENGINE_RUNS):
+            network = _TimedEngine(engine)
+            seconds = _timed(lambda: synthesize(network, timelines, fps=60, post_process=False, workers=workers))
+            if fastest is None or seconds < fastest[0]:
+                fastest = seconds, network
+        seconds, network = fastest
+        if workers == 1:
+            call_seconds[wolves] = network.seconds / network.calls
         groups = len(pack_groups(wolves, workers))
         which = "1 wolf" if wolves == 1 else "pack"
-        calls = seconds / frames * wolves * 1e3 / (network_ms[wolves] * wolves)  # per frame of the whole pack
+        calls = seconds / frames * wolves / call_seconds[wolves]  # per frame of the whole pack
         print(f"engine (rollout without post-processing), {wolves} wolf/wolves"
               f"{f' in {groups} groups on {groups} threads' if groups > 1 else ''}: {frames / seconds:.0f} wolf-frames/s, "
               f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000}; 2026-12-18: {FILED[which]}); "
