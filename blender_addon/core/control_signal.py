@@ -302,10 +302,6 @@ class TrajectoryBuffer:
         """(B, 2) each root's position and (B, 2) its facing, as (x, z)."""
         return _positions_and_facings([points[0] for points in self.points])
 
-    def previous_roots(self) -> tuple[np.ndarray, np.ndarray]:
-        """`roots` one step ago (buffer index 59)."""
-        return _positions_and_facings([past[-1] for past in self.past])
-
     def last_step_transform(self) -> tuple[np.ndarray, np.ndarray]:
         """(B, 3, 3) R and (B, 1, 3) t that take a network-frame point p relative to the root one
         step ago (buffer index 59) to p @ R + t relative to the current root (index 60)."""

@@ -389,8 +389,8 @@ def post_process(positions: np.ndarray, rotations: np.ndarray, contacts: np.ndar
             continue
         p, r = ik.solve_leg(pos[frames], rot[frames], site, targets[frames, k], softness=settings.ik_softness)
         pos[frames], rot[frames] = p, r
-    # Rebuild by forward kinematics: exactly rigid with the skeleton's offsets.
-    pos, rot = skeleton.forward_kinematics(pos[kept:, skeleton.ROOT], skeleton.local_from_world(rot[kept:]))
+    # Rebuild the joints from the rotations: exactly rigid with the skeleton's offsets.
+    pos, rot = skeleton.rigid_pose(pos[kept:, skeleton.ROOT], rot[kept:])
     if kept:
         pos, rot = np.concatenate([previous.positions[:kept], pos]), np.concatenate([previous.rotations[:kept], rot])
     return Result(pos, rot, root, weights, targets, ground, kept, lock_states)

@@ -475,7 +475,7 @@ def _sample_times(m: _NetworkMotion, fps: float) -> tuple[np.ndarray, np.ndarray
 
 def _resample(m: _NetworkMotion, fps: float, first: int = 0) -> _NetworkMotion:
     """Sample the 60 Hz states at `fps` (the frames from `first` on): lerp positions, slerp
-    rotations, then rebuild joint positions by forward kinematics so the skeleton stays rigid."""
+    rotations, then rebuild joint positions from them (`skeleton.rigid_pose`) so the skeleton stays rigid."""
     times, x = (a[first:] for a in _sample_times(m, fps))
     if fps == FPS:  # no interpolation: keep the network's frames bit for bit
         keep = slice(first, first + len(times))
@@ -493,7 +493,7 @@ def _resample(m: _NetworkMotion, fps: float, first: int = 0) -> _NetworkMotion:
     quats = quat_from_matrix(m.rotations[low:])
     rotations = matrix_from_quat(slerp(quats[i0 - low], quats[i1 - low], f[:, None]))
     hips = lerp(m.positions[:, skeleton.ROOT])
-    positions, rotations = skeleton.forward_kinematics(hips, skeleton.local_from_world(rotations))
+    positions, rotations = skeleton.rigid_pose(hips, rotations)
     return _NetworkMotion(duration=m.duration, times=times, root_position=lerp(m.root_position),
                           root_facing=normalize(lerp(m.root_facing), fallback=(0.0, 1.0)),
                           positions=positions, rotations=rotations, contacts=lerp(m.contacts))

@@ -154,7 +154,7 @@ def rigid_pose(hips: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, np.
 
 def local_from_world(rotations: np.ndarray) -> np.ndarray:
     """Each joint's rotation relative to its parent; the hips keep their world rotation."""
-    parent_rot = rotations[..., np.maximum(PARENTS, 0), :, :]
+    parent_rot = rotations[..., _PARENT_OR_ROOT, :, :]
     local = np.swapaxes(parent_rot, -1, -2) @ rotations
     local[..., ROOT, :, :] = rotations[..., ROOT, :, :]
     return local
