@@ -41,9 +41,10 @@ class MANN_AP_preferences(bpy.types.AddonPreferences):
                          description="CPU threads for onnxruntime")
     engine: EnumProperty(name="Engine", items=_engine_items, description="Which inference engine bakes")
     weights: EnumProperty(name="Network Weights", default=DEFAULT_WEIGHTS.upper(), items=[
-        ("INT4", "4-bit (fast)", "The expert weights rounded to 4-bit blocks: about 3.5x faster per frame "
-         "for one wolf, and the motion-quality checks pass the same"),
-        ("FLOAT32", "Full precision", "The weights as the model file stores them (faster for large packs)")],
+        ("INT8", "8-bit (fast)", "The expert weights rounded to 8-bit codes and multiplied in integers: about "
+         "3x faster per frame, and the motion-quality checks pass the same"),
+        ("FLOAT32", "Full precision", "The weights as the model file stores them: the same motion with and "
+         "without onnxruntime")],
         description="How the network's expert weights are run")
 
     def draw(self, context):

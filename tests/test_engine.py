@@ -15,8 +15,8 @@ from blender_addon.core.errors import ModelError
 from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,
                                          GATING_INDICES, INPUT_DIM, OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS,
                                          carry_forward_matrix, contact_carry_matrix)
-from blender_addon.core.mann_model import (INT4_BLOCK, STAND_IN_TRAINED_ON, MannWeights, dequantise_int4,
-                                           quantise_int4, random_mann_weights, read_mann_weights,
+from blender_addon.core.mann_model import (ACTIVATION_LEVELS, INT8_LEVELS, STAND_IN_TRAINED_ON, MannWeights,
+                                           dequantise_int8, quantise_int8, random_mann_weights, read_mann_weights,
                                            standard_metadata, validate_metadata, write_mann_onnx)
 from blender_addon.core.onnx_format import (FLOAT, Node, OnnxFormatError, ValueInfo, decode_model, encode_model,
                                             read_model, write_model)
@@ -479,57 +479,104 @@ def test_auto_backend(stand_in_model, monkeypatch):
         load_engine(stand_in_model, backend="torch")
 
 
-# --------------------------------------------------------------------------- 4-bit expert weights
+# --------------------------------------------------------------------------- 8-bit expert weights
 
-@pytest.mark.parametrize("k", [32, 37, 516])
-def test_int4_blocks_round_trip_within_half_a_step(k):
-    rng = np.random.default_rng(k)
-    w = rng.normal(0, 0.05, (k, 24)).astype(np.float32)
+def test_int8_codes_round_trip_within_half_a_step():
+    rng = np.random.default_rng(2)
+    w = rng.normal(0, 0.05, (516, 24)).astype(np.float32)
     w[:, 3] = 0.0  # an all-zero column keeps a zero scale and decodes to zeros
-    codes, scales = quantise_int4(w)
-    blocks = -(-k // INT4_BLOCK)
-    assert codes.shape == (24, blocks, INT4_BLOCK // 2) and codes.dtype == np.uint8 and scales.shape == (24, blocks)
-    back = dequantise_int4(codes, scales, k)
+    codes, scales = quantise_int8(w)
+    assert codes.shape == w.shape and codes.dtype == np.int8 and scales.shape == (24,)
+    assert np.abs(codes).max() == INT8_LEVELS  # within the codes AVX2's integer kernel sums exactly
+    back = dequantise_int8(codes, scales)
     assert back.shape == w.shape and not back[:, 3].any()
-    step = np.repeat(scales.T, INT4_BLOCK, axis=0)[:k]  # each weight's block scale
-    assert np.all(np.abs(back - w) <= step / 2 + 1e-7)
-    # The largest weight of each block is exact: it sets the scale at code +-7.
-    first = np.abs(w[:min(k, INT4_BLOCK)]).argmax(axis=0)
-    np.testing.assert_allclose(back[first, np.arange(24)], w[first, np.arange(24)], rtol=1e-6)
+    assert np.all(np.abs(back - w) <= scales / 2 + 1e-7)
+    # The largest weight of each column is exact: it sets the scale at the top code.
+    top = np.abs(w).argmax(axis=0)
+    np.testing.assert_allclose(back[top, np.arange(24)], w[top, np.arange(24)], rtol=1e-6)
 
 
 @needs_onnxruntime
-def test_int4_onnxruntime_computes_with_the_rounded_weights(loud_model):
-    """onnxruntime's 4-bit graph equals the numpy engine on the same rounded weights up to its
-    int8 rounding of the layer inputs, far closer than either is to the float32 network: so
-    the codes are packed the way MatMulNBits reads them (a swapped nibble would cost O(1))."""
+def test_int8_onnxruntime_stays_within_a_percent_of_the_float_network(loud_model):
+    """The whole 8-bit graph (its layers' layout is `test_int8_layers_sum_their_products_exactly`'s)
+    against the numpy engine in float32 and on the same rounded weights: about as near to either
+    as they are to each other, a hundredth of the outputs' spread."""
     path, weights = loud_model
     x = inputs_near_mean(weights, 64, seed=4)
     full = load_engine(path, backend="numpy").run(x)
-    rounded = load_engine(path, backend="numpy", weights="int4").run(x)
-    fast = load_engine(path, backend="onnxruntime", weights="int4")
-    assert fast.weights_format == "int4" and "int4 weights" in repr(fast)
+    rounded = load_engine(path, backend="numpy", weights="int8").run(x)
+    fast = load_engine(path, backend="onnxruntime", weights="int8")
+    assert fast.weights_format == "int8" and "int8 weights" in repr(fast)
     y = fast.run(x)
     assert y.shape == (64, OUTPUT_DIM) and y.dtype == np.float32
-    rounding = np.abs(rounded - full).mean()
-    assert rounding > 1e-4  # the option does round the weights
-    assert np.abs(y - rounded).mean() < 0.2 * rounding
+    spread = full.std()
+    assert 1e-5 * spread < np.abs(rounded - full).mean() < 0.01 * spread  # the option does round the weights
+    assert np.abs(y - full).mean() < 0.01 * spread and np.abs(y - rounded).mean() < 0.01 * spread
+
+
+@needs_onnxruntime
+def test_int8_layers_sum_their_products_exactly(loud_model):
+    """One expert layer of the 8-bit graph against the same codes multiplied in int64: the kernel
+    sums every product exactly (codes of +-127 would saturate AVX2's int16 pair sums), and each
+    row's input codes come from that row alone."""
+    import onnxruntime
+    path, weights = loud_model
+    constants = {"flat": np.array([-1], np.int64)}
+    stacked, biases = weights.expert_layers()[1]
+    nodes = [Node("Reshape", ["expert1_b", "flat"], ["expert1_b_flat"], "bias_flat"),
+             *mann_model._int8_layer("x", stacked, 1, constants)]
+    nodes[-1].outputs = ["y"]
+    source = encode_model(nodes, {**constants, "expert1_b": biases},
+                          [ValueInfo("x", FLOAT, ("N", stacked.shape[0]))], [ValueInfo("y", FLOAT, ("N", stacked.shape[1]))],
+                          {}, opset=mann_model.OPSET, domain_opsets={"com.microsoft": 1})
+    session = onnxruntime.InferenceSession(source, providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(8)
+    h = rng.normal(0, 1.0, (6, stacked.shape[0])).astype(np.float32)
+    h[:, :40] = 9.0  # many large inputs of one sign: the worst case for the pair sums
+    h[3] *= 1e-3  # a quiet row beside loud ones keeps its own resolution
+    peak = np.abs(h).max(axis=1, keepdims=True)
+    input_codes = np.rint(h * (ACTIVATION_LEVELS / peak)).astype(np.int64)
+    codes, scales = quantise_int8(stacked)
+    exact = (input_codes @ codes.astype(np.int64)) * scales * (peak / ACTIVATION_LEVELS) + biases.reshape(-1)
+    y = session.run(None, {"x": h})[0]
+    np.testing.assert_allclose(y, exact, rtol=1e-5, atol=1e-5 * np.abs(exact).max())
+    one_by_one = np.concatenate([session.run(None, {"x": h[i:i + 1]})[0] for i in range(len(h))])
+    assert np.array_equal(one_by_one, y)
+
+
+@needs_onnxruntime
+def test_a_carry_matrix_that_is_not_a_selection_is_multiplied_in_full(tmp_path):
+    """In memory the carried-forward input is a gather where each output carries at most one input;
+    a model whose carry_w mixes inputs gets the full product, and both equal the numpy engine."""
+    mixed = loud_weights(seed=12)
+    mixed.carry_w[5, 7] = mixed.carry_w[6, 7] = 0.25  # output 7 mixes two inputs
+    path = tmp_path / "mixed_carry.onnx"
+    write_mann_onnx(path, mixed, standard_metadata(mixed.experts, mixed.hidden, STAND_IN_TRAINED_ON, "none",
+                                                   stand_in=True))
+    x = inputs_near_mean(mixed, 16, seed=2)
+    np.testing.assert_allclose(load_engine(path, backend="onnxruntime").run(x), load_engine(path, backend="numpy").run(x),
+                               atol=1e-4)
+    carry_nodes = ("carry_gather", "carry_forward")
+    nodes, _ = mann_model._mann_graph(mixed, in_memory=True)
+    assert [n.op_type for n in nodes if n.name in carry_nodes] == ["MatMul"]
+    nodes, _ = mann_model._mann_graph(loud_weights(seed=12), in_memory=True)
+    assert [n.op_type for n in nodes if n.name in carry_nodes] == ["Gather", "Mul"]
 
 
 def test_unknown_weights_format_is_refused(stand_in_model):
     with pytest.raises(ValueError, match="weights must be one of"):
-        load_engine(stand_in_model, weights="int8")
+        load_engine(stand_in_model, weights="int4")
 
 
 @needs_onnxruntime
-def test_an_onnxruntime_without_the_4bit_kernel_says_to_choose_full_precision(stand_in_model, monkeypatch):
+def test_an_onnxruntime_without_the_8bit_kernel_says_to_choose_full_precision(stand_in_model, monkeypatch):
     import onnxruntime
 
     def no_kernel(*args, **kwargs):
         raise RuntimeError("[ONNXRuntimeError] : 9 : NOT_IMPLEMENTED : Could not find an implementation for "
-                           "MatMulNBits(1) node with name 'layer0_matmul'")
+                           "MatMulIntegerToFloat(1) node with name 'layer0_matmul'")
     monkeypatch.setattr(onnxruntime, "InferenceSession", no_kernel)
     with pytest.raises(ModelError) as error:
-        load_engine(stand_in_model, backend="onnxruntime", weights="int4")
+        load_engine(stand_in_model, backend="onnxruntime", weights="int8")
     assert_one_sentence(str(error.value))
-    assert "4-bit" in str(error.value) and "full-precision" in str(error.value)
+    assert "8-bit" in str(error.value) and "full-precision" in str(error.value)

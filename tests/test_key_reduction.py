@@ -274,7 +274,7 @@ def test_a_trot_reduced_at_5_mm_stays_within_1_cm(trotting_wolf, modes):
     print(f"\n{label}: {frames} frames, {rate:.1f} keys/s per F-curve (full bake {FPS}), "
           f"worst joint {1000 * error.max():.2f} mm, mean {1000 * error.mean():.2f} mm, reduced in {seconds:.2f} s")
     assert error.max() <= 0.010  # each bone's own keys within 5 mm; along a chain within twice that
-    assert rate < 7.8  # measured 7.3 to 7.5
+    assert rate < 8.0  # measured 7.7 to 7.8 (7.6 with float32 weights, 7.3 to 7.5 with the earlier 4-bit ones)
 
 
 def test_a_trot_reduced_at_5_mm_takes_at_most_8_keys_per_second(trotting_wolf):

@@ -218,7 +218,7 @@ def test_packs_split_into_groups_of_two_or_more():
             assert len(groups) == 1 or min(map(len, groups)) >= MIN_GROUP
 
 
-@pytest.mark.parametrize("weights", ["int4", "float32"])
+@pytest.mark.parametrize("weights", ["int8", "float32"])
 def test_a_pack_in_threads_moves_as_in_one_batch(walking_stand_in, weights):
     engine = load_engine(walking_stand_in, weights=weights)
     timelines = [random_timeline(seed, points=4 + seed % 3) for seed in range(5)]

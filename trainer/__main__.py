@@ -89,7 +89,7 @@ def _parser() -> argparse.ArgumentParser:
     qual.add_argument("--engine", choices=BACKENDS, default="auto",
                       help="inference engine (default: onnxruntime when installed, else numpy)")
     qual.add_argument("--weights", choices=WEIGHTS, default=DEFAULT_WEIGHTS,
-                      help=f"expert weights as 4-bit blocks (int4) or as the file stores them (default {DEFAULT_WEIGHTS})")
+                      help=f"expert weights as 8-bit codes (int8) or as the file stores them (default {DEFAULT_WEIGHTS})")
 
     rep = sub.add_parser("reproduce", help="prepare, train, export and evaluate the shipped model in one go")
     rep.add_argument("--bvh", default=None, help="folder of BVH clips (default: $MANN_MOCAP_DIR)")

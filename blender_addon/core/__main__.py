@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--engine", choices=("auto", "onnxruntime", "numpy"), default="auto",
                        help="inference engine (default: onnxruntime when installed, else numpy)")
         p.add_argument("--weights", choices=WEIGHTS, default=DEFAULT_WEIGHTS,
-                       help=f"expert weights as 4-bit blocks (int4) or as the file stores them (default {DEFAULT_WEIGHTS})")
+                       help=f"expert weights as 8-bit codes (int8) or as the file stores them (default {DEFAULT_WEIGHTS})")
 
     syn = sub.add_parser("synthesize", help="roll the network out along a path.json and write poses.npz")
     syn.add_argument("path", help="path.json (version 1, Blender coordinates)")
@@ -138,7 +138,7 @@ def _bench(args) -> None:
     if notice:
         print(f"note: {notice} (speed does not depend on the weights)")
     rng = np.random.default_rng(0)
-    other_format = "float32" if engine.weights_format == "int4" else "int4"
+    other_format = "float32" if engine.weights_format == "int8" else "int8"
     other, _ = open_model(args.model, threads=args.threads, backend=args.engine, weights=other_format)
     network_ms, other_ms = {}, {}
     for batch in (1, args.wolves):

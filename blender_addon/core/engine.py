@@ -16,14 +16,14 @@ import numpy as np
 
 from .errors import ModelError
 from .features import INPUT_DIM, OUTPUT_DIM, input_contacts, unit_axes
-from .mann_model import (MannWeights, int4_expert_weights, mann_onnx_bytes,
+from .mann_model import (MannWeights, int8_expert_weights, mann_onnx_bytes,
                          mann_weights_from_initializers, read_mann_file, validate_metadata)
 
 BACKENDS = ("auto", "onnxruntime", "numpy")
-# How the expert weights are run: as the file stores them, or rounded to 4-bit blocks
-# (mann_model.quantise_int4): a quarter of the bytes to read per frame, which is what a
-# frame costs at one wolf per call.
-WEIGHTS = ("float32", "int4")
+# How the expert weights are run: as the file stores them, or rounded to 8-bit codes and
+# multiplied in integers (mann_model.quantise_int8): a quarter of the bytes to read, and twice the
+# products per instruction of float32.
+WEIGHTS = ("float32", "int8")
 
 
 def onnxruntime_available() -> bool:
@@ -83,7 +83,7 @@ def _validated_weights(path: str | os.PathLike) -> tuple[MannWeights, dict[str, 
 
 class OnnxRuntimeEngine(Engine):
     """onnxruntime on the MANN graph built in memory from the file's validated weights (weights
-    "int4": with 4-bit expert layers, MatMulNBits in int8 arithmetic). The file's own graph is
+    "int8": with the expert layers in 8-bit integer arithmetic). The file's own graph is
     never run, so a graph that does not compute a MANN of its weights cannot slip through."""
     backend = "onnxruntime"
 
@@ -92,7 +92,7 @@ class OnnxRuntimeEngine(Engine):
 
         shown = os.fspath(path)
         model_weights, metadata = _validated_weights(shown)
-        source = mann_onnx_bytes(model_weights, metadata, int4_experts=weights == "int4")
+        source = mann_onnx_bytes(model_weights, metadata, int8_experts=weights == "int8")
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -102,8 +102,8 @@ class OnnxRuntimeEngine(Engine):
             self._session = ort.InferenceSession(source, sess_options=options,
                                                  providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types
-            if weights == "int4":  # the graph is our own and the file was read: the 4-bit kernel is missing
-                raise ModelError(f"This onnxruntime cannot run the 4-bit weights ({_short_reason(exc)}); "
+            if weights == "int8":  # the graph is our own and the file was read: the 8-bit kernel is missing
+                raise ModelError(f"This onnxruntime cannot run the 8-bit weights ({_short_reason(exc)}); "
                                  "choose full-precision weights instead.") from None
             raise ModelError(f"This onnxruntime cannot run the model '{os.path.basename(shown)}' "
                              f"({_short_reason(exc)}).") from None
@@ -143,15 +143,15 @@ def _softmax(logits: np.ndarray) -> np.ndarray:
 
 class NumpyEngine(Engine):
     """The MANN forward pass in numpy, reading the weights straight from the ONNX file
-    (weights "int4": the expert matrices rounded to the 4-bit blocks, in float arithmetic)."""
+    (weights "int8": the expert matrices rounded to the 8-bit codes, in float arithmetic)."""
     backend = "numpy"
 
     def __init__(self, path: str | os.PathLike, weights: str = "float32"):
         model_weights, metadata = _validated_weights(path)
         super().__init__(path, metadata, weights)
         self.weights: MannWeights = model_weights
-        if weights == "int4":
-            self.weights = int4_expert_weights(self.weights)
+        if weights == "int8":
+            self.weights = int8_expert_weights(self.weights)
 
     @property
     def experts(self) -> int:
@@ -179,7 +179,7 @@ def load_engine(path: str | os.PathLike, threads: int = 1, backend: str = "auto"
 
     backend: "onnxruntime", "numpy", or "auto" (onnxruntime when importable).
     threads: onnxruntime's intra-op threads (the numpy engine uses numpy's BLAS as configured).
-    weights: "float32" (the file's own) or "int4" (expert weights in 4-bit blocks: WEIGHTS).
+    weights: "float32" (the file's own) or "int8" (expert weights in 8-bit codes: WEIGHTS).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")

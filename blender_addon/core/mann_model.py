@@ -43,10 +43,14 @@ OFFSET_TOLERANCE = 1e-4
 STAND_IN_TRAINED_ON = "nothing: random weights (stand-in for tests)"
 STAND_IN_LICENSE = "none needed: a stand-in with random weights, trained on no data"
 
-# 4-bit expert weights (`mann_onnx_bytes(..., int4_experts=True)`): blocks of INT4_BLOCK weights
-# along each column's inputs share one float scale, as onnxruntime's MatMulNBits stores them.
-INT4_BLOCK = 32
-INT4_LEVELS = 7  # codes -7..7 around the zero point 8 (symmetric, so a zero weight stays zero)
+# 8-bit expert weights (`mann_onnx_bytes(..., int8_experts=True)`): each column of an expert matrix
+# keeps one float scale and integer codes within +-INT8_LEVELS; each layer's input is rounded per
+# row to +-ACTIVATION_LEVELS of its largest magnitude, and onnxruntime sums the products in int32.
+# The codes stop at 63, not 127: x86's AVX2 kernel adds pairs of uint8 x int8 products in int16,
+# which saturates past 2 x 255 x 63 (measured with 127: errors of 5 where 63 gives 1e-6).
+INT8_LEVELS = 63
+ACTIVATION_LEVELS = 127
+ACTIVATION_ZERO = 128  # the uint8 zero point of the rounded layer inputs
 
 # Metadata keys a file must carry, in the order they are checked.
 REQUIRED_KEYS = ("mann.layout_version", "mann.input_dim", "mann.output_dim", "mann.styles",
@@ -236,41 +240,34 @@ def validate_metadata(metadata: dict[str, str], path: str | os.PathLike) -> None
 
 # --------------------------------------------------------------------------- graph
 
-def quantise_int4(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(K, N) float weights as MatMulNBits' 4-bit blocks: codes (N, blocks, INT4_BLOCK // 2)
-    uint8, two per byte, the lower nibble first, and scales (N, blocks) float32, with
-    blocks = ceil(K / INT4_BLOCK) (the last block padded with zeros)."""
-    k, n = w.shape
-    blocks = -(-k // INT4_BLOCK)
-    padded = np.zeros((blocks * INT4_BLOCK, n), np.float32)
-    padded[:k] = w
-    per_block = padded.T.reshape(n, blocks, INT4_BLOCK)
-    scales = np.abs(per_block).max(axis=-1) / INT4_LEVELS
-    safe = np.where(scales > 0, scales, 1.0)[..., None]
-    codes = (np.clip(np.rint(per_block / safe), -INT4_LEVELS, INT4_LEVELS) + 8).astype(np.uint8)
-    return codes[..., 0::2] | (codes[..., 1::2] << 4), scales.astype(np.float32)
+def quantise_int8(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, N) float weights as codes (K, N) int8 within +-INT8_LEVELS and one float32 scale per
+    column (N,), the largest magnitude of the column at the top code (a zero column: scale 0)."""
+    scales = (np.abs(w).max(axis=0) / INT8_LEVELS).astype(np.float32)
+    safe = np.where(scales > 0, scales, 1.0)
+    return np.clip(np.rint(w / safe), -INT8_LEVELS, INT8_LEVELS).astype(np.int8), scales
 
 
-def dequantise_int4(packed: np.ndarray, scales: np.ndarray, k: int) -> np.ndarray:
-    """The (K, N) float32 weights that `quantise_int4`'s codes and scales stand for."""
-    n, blocks, _ = packed.shape
-    codes = np.empty((n, blocks, INT4_BLOCK), np.float32)
-    codes[..., 0::2], codes[..., 1::2] = packed & 0x0F, packed >> 4
-    return ((codes - 8) * scales[..., None]).reshape(n, -1)[:, :k].T.copy()
+def dequantise_int8(codes: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """The (K, N) float32 weights that `quantise_int8`'s codes and scales stand for."""
+    return codes.astype(np.float32) * scales
 
 
-def int4_expert_weights(weights: MannWeights) -> MannWeights:
-    """`weights` with every expert matrix rounded to the 4-bit blocks the int4 graph stores
-    (what that graph computes with, up to onnxruntime's int8 rounding of the layer inputs)."""
-    rounded = {f"expert{l}_w": dequantise_int4(*quantise_int4(stacked), stacked.shape[0])
+def int8_expert_weights(weights: MannWeights) -> MannWeights:
+    """`weights` with every expert matrix rounded to the 8-bit codes the int8 graph stores
+    (what that graph computes with, up to its rounding of each layer's input)."""
+    rounded = {f"expert{l}_w": dequantise_int8(*quantise_int8(stacked))
                for l, (stacked, _) in enumerate(weights.expert_layers())}
     return replace(weights, **rounded)
 
 
-def _mann_graph(weights: MannWeights, int4_experts: bool = False) -> tuple[list[Node], dict[str, np.ndarray]]:
-    """The ONNX nodes and initializers computing the forward pass in the module docstring.
-    int4_experts: the expert layers as onnxruntime's MatMulNBits of 4-bit weights (int8
-    arithmetic: a quarter of the bytes to read per frame; onnxruntime only)."""
+def _mann_graph(weights: MannWeights, in_memory: bool = False,
+                int8_experts: bool = False) -> tuple[list[Node], dict[str, np.ndarray]]:
+    """The ONNX nodes and initializers computing the forward pass in the module docstring: a
+    model file's, whose initializers are the weights by name, or (in_memory) an onnxruntime
+    session's, built from the weights: the carried-forward input gathered where carry_w allows
+    (`_carry_forward`), and with int8_experts the expert layers in 8-bit integer arithmetic
+    (`_int8_layer`; onnxruntime's contrib operators)."""
     constants = {"blend_axes": np.array([1], np.int64),   # ReduceSum over the experts
                  "expert_axis": np.array([2], np.int64),  # (N, E) -> (N, E, 1)
                  "last_axis": np.array([-1], np.int64),
@@ -303,8 +300,8 @@ def _mann_graph(weights: MannWeights, int4_experts: bool = False) -> tuple[list[
         # Every expert's output with its bias at once (sum_e w_e (h A_e + b_e) = sum_e w_e h A_e
         # + w @ b), then the blend-weighted sum over experts.
         nodes.append(Node("Reshape", [f"expert{l}_b", "flat"], [f"expert{l}_b_flat"], f"layer{l}_bias_flat"))
-        if int4_experts:
-            nodes.append(_int4_matmul(h, stacked, l, constants))
+        if int8_experts:
+            nodes += _int8_layer(h, stacked, l, constants)
         else:
             nodes += [Node("MatMul", [h, f"expert{l}_w"], [f"layer{l}_products"], f"layer{l}_matmul"),
                       Node("Add", [f"layer{l}_products", f"expert{l}_b_flat"], [f"layer{l}_all"], f"layer{l}_bias")]
@@ -320,7 +317,7 @@ def _mann_graph(weights: MannWeights, int4_experts: bool = False) -> tuple[list[
             h = f"layer{l}_out"
     nodes += [Node("Mul", [h, "y_std"], ["y_scaled"], "denormalise_mul"),
               Node("Add", ["y_scaled", "y_mean"], ["y_change"], "denormalise_add"),
-              Node("MatMul", ["x", "carry_w"], ["y_carried"], "carry_forward"),
+              *_carry_forward(weights.carry_w, in_memory, constants),
               Node("Add", ["y_change", "y_carried"], ["y_moved"], "add_carried"),
               # features.input_contacts: a paw site low and slow in the input touches the ground.
               Node("Gather", ["x", "contact_height_inputs"], ["site_height"], "site_height", {"axis": 1}),
@@ -343,46 +340,73 @@ def _mann_graph(weights: MannWeights, int4_experts: bool = False) -> tuple[list[
               Node("MatMul", ["axis_inverse", "axis_groups_t"], ["axis_scale_on"], "axis_scale_spread"),
               Node("Add", ["axis_scale_on", "axis_other"], ["axis_scale"], "axis_scale"),
               Node("Mul", ["y_free", "axis_scale"], ["y"], "unit_axes")]
+    in_nodes = {name for node in nodes for name in node.inputs}
     arrays = {name: np.asarray(v, np.int64 if name == "gating_indices" else np.float32)
-              for name, v in weights.arrays().items()
-              if not (int4_experts and name.startswith("expert") and name.endswith("_w"))}
+              for name, v in weights.arrays().items() if name in in_nodes}
     return nodes, {**arrays, **constants}
 
 
-def _int4_matmul(h: str, stacked: np.ndarray, layer: int, constants: dict[str, np.ndarray]) -> Node:
-    """h @ expert{layer}_w through 4-bit blocks; adds the codes and scales to `constants`."""
-    codes, scales = quantise_int4(stacked)
-    constants[f"expert{layer}_w_int4"], constants[f"expert{layer}_w_scales"] = codes, scales
-    k, n = stacked.shape
-    # accuracy_level 4: the layer input is rounded to int8 per block and the products summed
-    # in integers, onnxruntime's fastest path on CPUs (2x the float path, measured here).
-    return Node("MatMulNBits", [h, f"expert{layer}_w_int4", f"expert{layer}_w_scales", "", "", f"expert{layer}_b_flat"],
-                [f"layer{layer}_all"],
-                f"layer{layer}_matmul", {"K": k, "N": n, "bits": 4, "block_size": INT4_BLOCK, "accuracy_level": 4},
-                domain="com.microsoft")
+def _carry_forward(carry_w: np.ndarray, in_memory: bool, constants: dict[str, np.ndarray]) -> list[Node]:
+    """y_carried = x @ carry_w: a file's MatMul, or in memory, where every column of carry_w has at
+    most one nonzero (features.carry_forward_matrix, or none), those entries gathered from x and
+    scaled, the same products without reading a (516, 367) matrix of zeros (measured at one wolf a
+    call: a quarter of the network's time with 8-bit experts, a fifth with float32 ones)."""
+    nonzero = carry_w != 0
+    if not in_memory or nonzero.sum(axis=0).max() > 1:
+        return [Node("MatMul", ["x", "carry_w"], ["y_carried"], "carry_forward")]
+    rows = nonzero.argmax(axis=0)  # a zero column gathers row 0 and scales it by 0
+    constants["carry_rows"] = rows.astype(np.int64)
+    constants["carry_scales"] = carry_w[rows, np.arange(carry_w.shape[1])].astype(np.float32)
+    return [Node("Gather", ["x", "carry_rows"], ["carry_gathered"], "carry_gather", {"axis": 1}),
+            Node("Mul", ["carry_gathered", "carry_scales"], ["y_carried"], "carry_forward")]
 
 
-def _graph_and_io(weights: MannWeights, metadata: dict[str, str], int4_experts: bool) -> dict:
+def _int8_layer(h: str, stacked: np.ndarray, layer: int, constants: dict[str, np.ndarray]) -> list[Node]:
+    """layer{layer}_all = h @ expert{layer}_w + the biases in 8-bit integers: each row of h rounded
+    to +-ACTIVATION_LEVELS of its largest magnitude (a row's codes depend on that row alone, so a
+    character's output does not depend on the batch it is in), the weights as `quantise_int8`'s
+    codes; adds the codes and scales to `constants`."""
+    codes, scales = quantise_int8(stacked)
+    name = f"layer{layer}_"
+    constants[name + "codes"], constants[name + "scales"] = codes, scales
+    constants.update(activation_levels=np.array([ACTIVATION_LEVELS], np.float32),
+                     peak_floor=np.array([1e-30], np.float32), unit_scale=np.array(1.0, np.float32),
+                     activation_zero=np.array(ACTIVATION_ZERO, np.uint8))
+    return [Node("Abs", [h], [name + "abs"], name + "abs"),
+            Node("ReduceMax", [name + "abs"], [name + "peak_raw"], name + "peak", {"axes": [1], "keepdims": 1}),
+            Node("Max", [name + "peak_raw", "peak_floor"], [name + "peak"], name + "peak_floor"),
+            Node("Div", ["activation_levels", name + "peak"], [name + "to_codes"], name + "to_codes"),
+            Node("Mul", [h, name + "to_codes"], [name + "scaled"], name + "scale_input"),
+            Node("QuantizeLinear", [name + "scaled", "unit_scale", "activation_zero"], [name + "input_codes"],
+                 name + "round_input"),
+            Node("MatMulIntegerToFloat", [name + "input_codes", name + "codes", "unit_scale", name + "scales",
+                                          "activation_zero"], [name + "coded"], name + "matmul", domain="com.microsoft"),
+            Node("Div", [name + "peak", "activation_levels"], [name + "from_codes"], name + "from_codes"),
+            Node("Mul", [name + "coded", name + "from_codes"], [name + "products"], name + "unscale"),
+            Node("Add", [name + "products", f"expert{layer}_b_flat"], [f"layer{layer}_all"], name + "bias")]
+
+
+def _graph_and_io(weights: MannWeights, metadata: dict[str, str], in_memory: bool, int8_experts: bool) -> dict:
     problem = weights.shape_problem()
     if problem:
         raise ValueError(f"MANN weights do not fit together: {problem}")
     for key, value in (("mann.experts", weights.experts), ("mann.hidden", weights.hidden)):
         if key in metadata and int(metadata[key]) != value:
             raise ValueError(f"metadata {key}={metadata[key]} but the weights have {value}")
-    nodes, initializers = _mann_graph(weights, int4_experts)
+    nodes, initializers = _mann_graph(weights, in_memory, int8_experts)
     return dict(nodes=nodes, initializers=initializers, inputs=[ValueInfo("x", FLOAT, ("N", INPUT_DIM))],
                 outputs=[ValueInfo("y", FLOAT, ("N", OUTPUT_DIM))], metadata=metadata, opset=OPSET,
-                domain_opsets={"com.microsoft": 1} if int4_experts else None)
+                domain_opsets={"com.microsoft": 1} if int8_experts else None)
 
 
 def write_mann_onnx(path: str | os.PathLike, weights: MannWeights, metadata: dict[str, str]) -> None:
     """Write `weights` as the MANN ONNX graph (input `x` [N, 516], output `y` [N, 367])."""
-    write_model(path, **_graph_and_io(weights, metadata, int4_experts=False))
+    write_model(path, **_graph_and_io(weights, metadata, in_memory=False, int8_experts=False))
 
 
-def mann_onnx_bytes(weights: MannWeights, metadata: dict[str, str], int4_experts: bool = False) -> bytes:
-    """The MANN ONNX graph as bytes, for an onnxruntime session built in memory."""
-    return encode_model(**_graph_and_io(weights, metadata, int4_experts))
+def mann_onnx_bytes(weights: MannWeights, metadata: dict[str, str], int8_experts: bool = False) -> bytes:
+    """The MANN ONNX graph as bytes, for an onnxruntime session built in memory (`_mann_graph`)."""
+    return encode_model(**_graph_and_io(weights, metadata, in_memory=True, int8_experts=int8_experts))
 
 
 # --------------------------------------------------------------------------- reading

@@ -60,10 +60,10 @@ def stand_in_model_path(experts: int = 8, hidden: int = 512, seed: int = 0) -> P
     return path
 
 
-# What the add-on and the command line run by default: the expert weights in 4-bit blocks,
-# about 3.5x faster per frame than float32 at one wolf, and the motion-quality suite's checks
-# pass the same (README "Speed").
-DEFAULT_WEIGHTS = "int4"
+# What the add-on and the command line run by default: the expert weights in 8-bit codes,
+# several times faster per frame than float32, and the motion-quality suite's checks pass the
+# same (README "Speed").
+DEFAULT_WEIGHTS = "int8"
 
 
 def open_model(path: str | os.PathLike | None = None, threads: int = 1, backend: str = "auto",

@@ -19,9 +19,9 @@ from typing import Iterator
 import numpy as np
 
 # TensorProto.DataType values this module converts to and from numpy.
-FLOAT, UINT8, INT32, INT64, FLOAT16, DOUBLE = 1, 2, 6, 7, 10, 11
-_NUMPY_DTYPES = {FLOAT: np.dtype("<f4"), UINT8: np.dtype("u1"), INT32: np.dtype("<i4"), INT64: np.dtype("<i8"),
-                 FLOAT16: np.dtype("<f2"), DOUBLE: np.dtype("<f8")}
+FLOAT, UINT8, INT8, INT32, INT64, FLOAT16, DOUBLE = 1, 2, 3, 6, 7, 10, 11
+_NUMPY_DTYPES = {FLOAT: np.dtype("<f4"), UINT8: np.dtype("u1"), INT8: np.dtype("i1"), INT32: np.dtype("<i4"),
+                 INT64: np.dtype("<i8"), FLOAT16: np.dtype("<f2"), DOUBLE: np.dtype("<f8")}
 _ONNX_TYPES = {dtype.newbyteorder("="): code for code, dtype in _NUMPY_DTYPES.items()}
 
 # AttributeProto.AttributeType values.

@@ -246,7 +246,7 @@ def _roll_motions(engine, authored: AuthoredSignal, control, correction, duratio
 
 
 # The network gives a character bit for bit the same output in a batch of any size from two up
-# (onnxruntime's 4-bit and float kernels; one alone takes another path), so a pack split into
+# (onnxruntime's float and 8-bit kernels; one alone takes another path), so a pack split into
 # groups of two or more moves as it does in one batch.
 MIN_GROUP = 2
 PROGRESS_SECONDS = 0.05  # how often a rollout in threads reports (and can be stopped)

@@ -36,7 +36,7 @@ def test_without_preferences_the_bake_uses_the_default_model(empty_blender):
         motion = engine_motion(wolf)
         reference = open_model(None)[0]
         from blender_addon.core.rollout import synthesize
-        # The wolf's own settings: Blender stores them as float32, and the 4-bit network's int8
+        # The wolf's own settings: Blender stores them as float32, and the 8-bit network's
         # rounding of its layer inputs turns a 1e-8 difference in the control into 1e-4 m.
         direct = synthesize(reference, [path_spec(wolf).timeline()], fps=scene_fps(bpy.context.scene),
                             control=wolf.mann.control, correction=wolf.mann.correction)[0]
