@@ -140,9 +140,10 @@ def test_bench_reports_network_and_rollout_speed(stand_in_model):
     engine_lines = [line for line in out.splitlines() if line.startswith("engine (rollout")]
     assert len(engine_lines) == (3 if available_workers() > 1 else 2)
     assert all("wolf-frames/s" in line and "2026-12-18: " in line for line in engine_lines)
-    # ... and as network calls of its batch, a ratio that holds on a busy machine.
-    calls = [float(re.search(r"a frame costs ([0-9.]+) network calls of (\d+)", line).group(1)) for line in engine_lines]
-    assert all(c > 1.0 for c in calls[:2])  # in one batch the call is part of the frame (threads overlap calls)
+    # ... and in calls of the file's own float32 graph, a ratio that holds on a busy machine.
+    calls = [float(re.search(r"costs ([0-9.]+) calls of the file's float32 graph for one wolf \(2026-12-18: ", line).group(1))
+             for line in engine_lines]
+    assert all(c > 0.0 for c in calls)
     assert (" in 2 groups on 2 threads" in engine_lines[-1]) == (available_workers() > 1)
     assert "per frame, one wolf: network" in out and "(2026-12-18: network 0.25 ms" in out
     for where in ("end", "middle"):

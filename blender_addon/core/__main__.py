@@ -19,7 +19,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from .errors import run_command
+from .engine import onnxruntime_available  # noqa: E402
+from .errors import run_command  # noqa: E402
+from .features import INPUT_DIM  # noqa: E402
 
 
 def _fraction(text: str) -> float:
@@ -245,11 +247,26 @@ ENGINE_RUNS = 3
 FILED = {"1 wolf": "1,027 wolf-frames/s", "pack": "1,921 wolf-frames/s (8 wolves)",
          "per frame": "network 0.25 ms, the numpy work around it 0.55 ms",
          "end": "15-16%", "middle": "61-68%"}
-# A frame of the engine in network calls of 1 or 8 wolves, timed inside the same rollout (a ratio
-# the machine's load mostly cancels from): on 2026-12-18 one wolf's frame was 0.8 ms against a
-# 0.25 ms call, and the targets (2,500 frames/s, 8,000 wolf-frames/s for 8) at that day's calls
-# (0.25 ms; about 1 ms for 8) are:
-FILED_CALLS = {"1 wolf": (3.2, 1.6), "pack": (4.2, 1.0)}
+# The unit of a ratio the machine's load mostly cancels from: a call of the model file's own graph
+# (float32, one wolf, one thread), the network as 2026-12-18's float32 engine ran it, a workload no
+# change to the engine touches, timed just before and after each rollout. On 2026-12-12 and -18 it
+# took 0.91 ms beside the 0.25 ms 4-bit call the issue quotes, so that day's frames (0.8 ms for one
+# wolf, 4.16 ms for a pack of 8) and the targets' (0.4 and 1 ms) were, in such calls:
+FILED_CALLS = {"1 wolf": (0.88, 0.44), "pack": (4.6, 1.1)}
+PROBE_CALLS = 100
+
+
+def _reference_call(path: str):
+    """A function timing one call of the file's own float32 graph (the median of PROBE_CALLS), or
+    None without onnxruntime."""
+    if not onnxruntime_available():
+        return None
+    import onnxruntime
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+    session = onnxruntime.InferenceSession(path, sess_options=options, providers=["CPUExecutionProvider"])
+    x = np.zeros((1, INPUT_DIM), np.float32)
+    return lambda: _time_calls(lambda: session.run(None, {"x": x}), PROBE_CALLS)
 
 
 def _bench_engine(engine, args) -> None:
@@ -259,28 +276,27 @@ def _bench_engine(engine, args) -> None:
     from .timeline import Timeline
     threads = available_workers(args.threads)
     runs = [(1, 1), (args.wolves, 1)] + ([(args.wolves, threads)] if len(pack_groups(args.wolves, threads)) > 1 else [])
-    call_seconds = {}  # the mean network call of a one-batch rollout, by pack size
+    reference_call = _reference_call(engine.path)
     for wolves, workers in runs:
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
         frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
         # The fastest of a few runs: on a shared machine it is the one least disturbed.
         fastest = None
         for _ in range(ENGINE_RUNS):
-            network = _TimedEngine(engine)
-            seconds = _timed(lambda: synthesize(network, timelines, fps=60, post_process=False, workers=workers))
+            before = reference_call() if reference_call else None
+            seconds = _timed(lambda: synthesize(engine, timelines, fps=60, post_process=False, workers=workers))
             if fastest is None or seconds < fastest[0]:
-                fastest = seconds, network
-        seconds, network = fastest
-        if workers == 1:
-            call_seconds[wolves] = network.seconds / network.calls
+                fastest = seconds, before and (before + reference_call()) / 2
+        seconds, unit = fastest
         groups = len(pack_groups(wolves, workers))
         which = "1 wolf" if wolves == 1 else "pack"
-        calls = seconds / frames * wolves / call_seconds[wolves]  # per frame of the whole pack
+        calls = (f"; a frame of the {'wolf' if wolves == 1 else 'pack'} costs {seconds / frames * wolves / unit:.2f} "
+                 f"calls of the file's float32 graph for one wolf (2026-12-18: {FILED_CALLS[which][0]}; the "
+                 f"target: {FILED_CALLS[which][1]})" if unit else "")
         print(f"engine (rollout without post-processing), {wolves} wolf/wolves"
               f"{f' in {groups} groups on {groups} threads' if groups > 1 else ''}: {frames / seconds:.0f} wolf-frames/s, "
-              f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000}; 2026-12-18: {FILED[which]}); "
-              f"a frame costs {calls:.2f} network calls of {wolves} (2026-12-18: {FILED_CALLS[which][0]}; "
-              f"the target at that day's calls: {FILED_CALLS[which][1]})")
+              f"fastest of {ENGINE_RUNS} runs (target: {2500 if wolves == 1 else 8000}; 2026-12-18: {FILED[which]})"
+              + calls)
     costs = _stage_costs(engine, _bench_path(args.seconds, 0))
     print("per frame, one wolf: " + ", ".join(f"{name} {ms:.3f} ms" for name, ms in costs.items())
           + f" (2026-12-18: {FILED['per frame']})")
