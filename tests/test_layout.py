@@ -128,6 +128,11 @@ def test_rotation_conversion_commutes_with_vectors():
     _, rot = skeleton.standing_pose()
     v = np.array([0.1, 0.2, 0.3])
     assert np.allclose(axes.rotations_to_blender(rot) @ axes.to_blender(v), axes.to_blender(rot @ v))
+    # ... and is the change of basis by the axis matrices, exactly, both ways.
+    turn = axes.NETWORK_TO_BLENDER
+    assert np.array_equal(axes.rotations_to_blender(rot), turn @ rot @ turn.T)
+    assert np.array_equal(axes.rotations_to_network(rot), turn.T @ rot @ turn)
+    assert np.array_equal(axes.rotations_to_network(axes.rotations_to_blender(rot)), rot)
 
 
 def test_quaternions_round_trip_and_stay_continuous():

@@ -17,6 +17,13 @@ NETWORK_TO_BLENDER = np.array([[1.0, 0.0, 0.0],
                                [0.0, 0.0, -1.0],
                                [0.0, 1.0, 0.0]])
 BLENDER_TO_NETWORK = NETWORK_TO_BLENDER.T
+# The same change as a signed permutation, Blender axis i = _SIGN[i] x network axis _AXIS[i], so a
+# stack of rotation matrices turns by indexing (numpy's matmul on thousands of 3 x 3 matrices is slow).
+_AXIS = np.abs(NETWORK_TO_BLENDER).argmax(axis=1)
+_SIGN = NETWORK_TO_BLENDER[np.arange(3), _AXIS]
+_SIGNS = np.outer(_SIGN, _SIGN)
+_INVERSE_AXIS = np.argsort(_AXIS)
+_INVERSE_SIGNS = _SIGNS[_INVERSE_AXIS][:, _INVERSE_AXIS]
 
 
 def to_blender(v: np.ndarray) -> np.ndarray:
@@ -35,12 +42,12 @@ def rotations_to_blender(r: np.ndarray) -> np.ndarray:
     A joint frame keeps its own local axes; only the world it lives in turns, so
     the local offsets of the skeleton convert with `to_blender` as well.
     """
-    return NETWORK_TO_BLENDER @ np.asarray(r, dtype=np.float64) @ BLENDER_TO_NETWORK
+    return np.asarray(r, dtype=np.float64)[..., _AXIS[:, None], _AXIS] * _SIGNS
 
 
 def rotations_to_network(r: np.ndarray) -> np.ndarray:
     """World rotation matrices (..., 3, 3) from Blender's frame to the network's."""
-    return BLENDER_TO_NETWORK @ np.asarray(r, dtype=np.float64) @ NETWORK_TO_BLENDER
+    return np.asarray(r, dtype=np.float64)[..., _INVERSE_AXIS[:, None], _INVERSE_AXIS] * _INVERSE_SIGNS
 
 
 def ground_to_network(xy: np.ndarray) -> np.ndarray:
