@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 
 from .engine import onnxruntime_available  # noqa: E402
 from .errors import run_command  # noqa: E402
-from .features import INPUT_DIM  # noqa: E402
+from .mann_model import mann_onnx_bytes, read_mann_weights  # noqa: E402
 
 
 def _fraction(text: str) -> float:
@@ -257,15 +257,17 @@ PROBE_CALLS = 100
 
 
 def _reference_call(path: str):
-    """A function timing one call of the file's own float32 graph (the median of PROBE_CALLS), or
-    None without onnxruntime."""
+    """A function timing one call of the model file's graph (as `write_mann_onnx` writes it, float32,
+    built from the file's weights: the median of PROBE_CALLS), or None without onnxruntime."""
     if not onnxruntime_available():
         return None
     import onnxruntime
+    weights, metadata = read_mann_weights(path)
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
-    session = onnxruntime.InferenceSession(path, sess_options=options, providers=["CPUExecutionProvider"])
-    x = np.zeros((1, INPUT_DIM), np.float32)
+    session = onnxruntime.InferenceSession(mann_onnx_bytes(weights, metadata, in_memory=False), sess_options=options,
+                                           providers=["CPUExecutionProvider"])
+    x = weights.x_mean[None].astype(np.float32)
     return lambda: _time_calls(lambda: session.run(None, {"x": x}), PROBE_CALLS)
 
 
@@ -283,10 +285,10 @@ def _bench_engine(engine, args) -> None:
         # The fastest of a few runs: on a shared machine it is the one least disturbed.
         fastest = None
         for _ in range(ENGINE_RUNS):
-            before = reference_call() if reference_call else None
+            before = reference_call() if reference_call else 0.0
             seconds = _timed(lambda: synthesize(engine, timelines, fps=60, post_process=False, workers=workers))
             if fastest is None or seconds < fastest[0]:
-                fastest = seconds, before and (before + reference_call()) / 2
+                fastest = seconds, (before + reference_call()) / 2 if reference_call else None
         seconds, unit = fastest
         groups = len(pack_groups(wolves, workers))
         which = "1 wolf" if wolves == 1 else "pack"

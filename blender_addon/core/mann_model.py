@@ -404,9 +404,11 @@ def write_mann_onnx(path: str | os.PathLike, weights: MannWeights, metadata: dic
     write_model(path, **_graph_and_io(weights, metadata, in_memory=False, int8_experts=False))
 
 
-def mann_onnx_bytes(weights: MannWeights, metadata: dict[str, str], int8_experts: bool = False) -> bytes:
-    """The MANN ONNX graph as bytes, for an onnxruntime session built in memory (`_mann_graph`)."""
-    return encode_model(**_graph_and_io(weights, metadata, in_memory=True, int8_experts=int8_experts))
+def mann_onnx_bytes(weights: MannWeights, metadata: dict[str, str], int8_experts: bool = False,
+                    in_memory: bool = True) -> bytes:
+    """The MANN ONNX graph as bytes, for an onnxruntime session built in memory (`_mann_graph`;
+    in_memory False: the graph `write_mann_onnx` writes)."""
+    return encode_model(**_graph_and_io(weights, metadata, in_memory=in_memory, int8_experts=int8_experts))
 
 
 # --------------------------------------------------------------------------- reading
