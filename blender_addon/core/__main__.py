@@ -10,7 +10,6 @@ import math
 import os
 import platform
 import sys
-import threading
 import time
 
 # One BLAS thread: on small machines numpy's threaded BLAS makes the numpy engine's
@@ -182,20 +181,17 @@ THESIS_NETWORK_MS = 2.0
 
 
 class _TimedEngine:
-    """An engine that adds up the time of its calls (from any thread)."""
+    """An engine that adds up the time of its calls."""
 
     def __init__(self, inner):
-        self.inner, self.seconds, self.calls = inner, 0.0, 0
-        self._lock = threading.Lock()
+        self.inner, self.seconds = inner, 0.0
 
     def run(self, x):
         start = time.perf_counter()
         try:
             return self.inner.run(x)
         finally:
-            with self._lock:
-                self.seconds += time.perf_counter() - start
-                self.calls += 1
+            self.seconds += time.perf_counter() - start
 
 
 def _stage_costs(engine, timeline) -> dict[str, float]:
