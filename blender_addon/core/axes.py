@@ -17,13 +17,25 @@ NETWORK_TO_BLENDER = np.array([[1.0, 0.0, 0.0],
                                [0.0, 0.0, -1.0],
                                [0.0, 1.0, 0.0]])
 BLENDER_TO_NETWORK = NETWORK_TO_BLENDER.T
-# The same change as a signed permutation, Blender axis i = _SIGN[i] x network axis _AXIS[i], so a
-# stack of rotation matrices turns by indexing (numpy's matmul on thousands of 3 x 3 matrices is slow).
-_AXIS = np.abs(NETWORK_TO_BLENDER).argmax(axis=1)
-_SIGN = NETWORK_TO_BLENDER[np.arange(3), _AXIS]
-_SIGNS = np.outer(_SIGN, _SIGN)
-_INVERSE_AXIS = np.argsort(_AXIS)
-_INVERSE_SIGNS = _SIGNS[_INVERSE_AXIS][:, _INVERSE_AXIS]
+
+
+def _signed_permutation(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An axis matrix m (a signed permutation: axis i of the result is sign[i] x axis[i] of the
+    input) as (axis, the signs' outer product), so that m @ r @ m.T = r[..., axis, axis] x signs:
+    a stack of rotation matrices turns by indexing (numpy's matmul on thousands of 3 x 3 matrices
+    is slow)."""
+    axis = np.abs(m).argmax(axis=1)
+    sign = m[np.arange(3), axis]
+    return axis, np.outer(sign, sign)
+
+
+_TO_BLENDER = _signed_permutation(NETWORK_TO_BLENDER)
+_TO_NETWORK = _signed_permutation(BLENDER_TO_NETWORK)
+
+
+def _permuted(r: np.ndarray, permutation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    axis, signs = permutation
+    return np.asarray(r, dtype=np.float64)[..., axis[:, None], axis] * signs
 
 
 def to_blender(v: np.ndarray) -> np.ndarray:
@@ -42,12 +54,12 @@ def rotations_to_blender(r: np.ndarray) -> np.ndarray:
     A joint frame keeps its own local axes; only the world it lives in turns, so
     the local offsets of the skeleton convert with `to_blender` as well.
     """
-    return np.asarray(r, dtype=np.float64)[..., _AXIS[:, None], _AXIS] * _SIGNS
+    return _permuted(r, _TO_BLENDER)
 
 
 def rotations_to_network(r: np.ndarray) -> np.ndarray:
     """World rotation matrices (..., 3, 3) from Blender's frame to the network's."""
-    return np.asarray(r, dtype=np.float64)[..., _INVERSE_AXIS[:, None], _INVERSE_AXIS] * _INVERSE_SIGNS
+    return _permuted(r, _TO_NETWORK)
 
 
 def ground_to_network(xy: np.ndarray) -> np.ndarray:
