@@ -535,7 +535,7 @@ def test_int8_layers_sum_their_products_exactly(loud_model):
     h[:, :40] = 9.0  # many large inputs of one sign: the worst case for the pair sums
     h[3] *= 1e-3  # a quiet row beside loud ones keeps its own resolution
     peak = np.abs(h).max(axis=1, keepdims=True)
-    input_codes = np.rint(h * (ACTIVATION_LEVELS / peak)).astype(np.int64)
+    input_codes = np.rint(h / (peak / ACTIVATION_LEVELS)).astype(np.int64)
     codes, scales = quantise_int8(stacked)
     exact = (input_codes @ codes.astype(np.int64)) * scales * (peak / ACTIVATION_LEVELS) + biases.reshape(-1)
     y = session.run(None, {"x": h})[0]

@@ -265,11 +265,13 @@ def _mann_graph(weights: MannWeights, in_memory: bool = False,
                 int8_experts: bool = False) -> tuple[list[Node], dict[str, np.ndarray]]:
     """The ONNX nodes and initializers computing the forward pass in the module docstring: a
     model file's, whose initializers are the weights by name, or (in_memory) an onnxruntime
-    session's, built from the weights: the carried-forward input gathered where carry_w allows
-    (`_carry_forward`), and with int8_experts the expert layers in 8-bit integer arithmetic
-    (`_int8_layer`; onnxruntime's contrib operators)."""
-    constants = {"blend_axes": np.array([1], np.int64),   # ReduceSum over the experts
-                 "expert_axis": np.array([2], np.int64),  # (N, E) -> (N, E, 1)
+    session's, built from the weights: the output statistics folded into the last layer
+    (`_output_statistics_folded`), the carried-forward input gathered where carry_w allows
+    (`_carry_forward`), and with int8_experts the expert layers in 8-bit integer
+    arithmetic (`_int8_layer`; onnxruntime's contrib operators)."""
+    if in_memory:
+        weights = _output_statistics_folded(weights)
+    constants = {"blend_axis": np.array([1], np.int64),   # (N, E) -> (N, 1, E)
                  "last_axis": np.array([-1], np.int64),
                  "flat": np.array([-1], np.int64),
                  "contact_height_inputs": CONTACT_HEIGHT_INPUTS.astype(np.int64),
@@ -292,7 +294,7 @@ def _mann_graph(weights: MannWeights, in_memory: bool = False,
             nodes.append(Node("Elu", [gate], [f"gate{l}_out"], f"gate{l}_elu", {"alpha": 1.0}))
             gate = f"gate{l}_out"
     nodes += [Node("Softmax", [gate], ["blend"], "gate_softmax", {"axis": -1}),
-              Node("Unsqueeze", ["blend", "expert_axis"], ["blend_3d"], "blend_unsqueeze")]
+              Node("Unsqueeze", ["blend", "blend_axis"], ["blend_row"], "blend_unsqueeze")]
 
     h = "xn"
     for l, (stacked, biases) in enumerate(weights.expert_layers()):
@@ -307,19 +309,19 @@ def _mann_graph(weights: MannWeights, in_memory: bool = False,
                       Node("Add", [f"layer{l}_products", f"expert{l}_b_flat"], [f"layer{l}_all"], f"layer{l}_bias")]
         nodes += [
             Node("Reshape", [f"layer{l}_all", f"expert{l}_shape"], [f"layer{l}_split"], f"layer{l}_reshape"),
-            Node("Mul", [f"layer{l}_split", "blend_3d"], [f"layer{l}_weighted"], f"layer{l}_weight"),
-            Node("ReduceSum", [f"layer{l}_weighted", "blend_axes"], [f"layer{l}_pre"], f"layer{l}_sum",
-                 {"keepdims": 0}),
+            Node("MatMul", ["blend_row", f"layer{l}_split"], [f"layer{l}_pre"], f"layer{l}_blend"),
         ]
         h = f"layer{l}_pre"
         if l < 2:
             nodes.append(Node("Elu", [h], [f"layer{l}_out"], f"layer{l}_elu", {"alpha": 1.0}))
             h = f"layer{l}_out"
-    nodes += [Node("Mul", [h, "y_std"], ["y_scaled"], "denormalise_mul"),
-              Node("Add", ["y_scaled", "y_mean"], ["y_change"], "denormalise_add"),
-              *_carry_forward(weights.carry_w, in_memory, constants),
-              Node("Add", ["y_change", "y_carried"], ["y_moved"], "add_carried"),
-              # features.input_contacts: a paw site low and slow in the input touches the ground.
+    constants["output_rows"] = np.array([-1, OUTPUT_DIM], np.int64)
+    # (N, 1, 367) -> (N, 367); in memory the statistics are in the last layer already.
+    nodes.append(Node("Reshape", [h, "output_rows"], ["y_change" if in_memory else "y_normalised"], "output_rows"))
+    if not in_memory:
+        nodes += [Node("Mul", ["y_normalised", "y_std"], ["y_scaled"], "denormalise_mul"),
+                  Node("Add", ["y_scaled", "y_mean"], ["y_change"], "denormalise_add")]
+    nodes += [# features.input_contacts: a paw site low and slow in the input touches the ground.
               Node("Gather", ["x", "contact_height_inputs"], ["site_height"], "site_height", {"axis": 1}),
               Node("Less", ["site_height", "contact_height"], ["site_low"], "site_low"),
               Node("Gather", ["x", "contact_velocity_inputs"], ["site_velocity"], "site_velocity", {"axis": 1}),
@@ -330,6 +332,8 @@ def _mann_graph(weights: MannWeights, in_memory: bool = False,
               Node("And", ["site_low", "site_slow"], ["site_contact"], "site_contact"),
               Node("Cast", ["site_contact"], ["input_contacts"], "input_contacts", {"to": FLOAT}),
               Node("MatMul", ["input_contacts", "contact_w"], ["y_contacts"], "carry_contacts"),
+              *_carry_forward(weights.carry_w, in_memory, constants),
+              Node("Add", ["y_change", "y_carried"], ["y_moved"], "add_carried"),
               Node("Add", ["y_moved", "y_contacts"], ["y_free"], "add_contacts"),
               # features.unit_axes: every bone's forward and up vector scaled to length 1.
               Node("Mul", ["y_free", "y_free"], ["y_sq"], "axes_sq"),
@@ -344,6 +348,15 @@ def _mann_graph(weights: MannWeights, in_memory: bool = False,
     arrays = {name: np.asarray(v, np.int64 if name == "gating_indices" else np.float32)
               for name, v in weights.arrays().items() if name in in_nodes}
     return nodes, {**arrays, **constants}
+
+
+def _output_statistics_folded(weights: MannWeights) -> MannWeights:
+    """The same network with y = h * y_std + y_mean computed by its last layer: the blend weights
+    sum to 1, so sum_e w_e (h A_e + b_e) * s + m = sum_e w_e (h A_e s + b_e s + m)."""
+    stacked, biases = weights.expert_layers()[-1]
+    return replace(weights, expert2_w=stacked * np.tile(weights.y_std, weights.experts),
+                   expert2_b=biases * weights.y_std + weights.y_mean,
+                   y_std=np.ones_like(weights.y_std), y_mean=np.zeros_like(weights.y_mean))
 
 
 def _carry_forward(carry_w: np.ndarray, in_memory: bool, constants: dict[str, np.ndarray]) -> list[Node]:
@@ -373,16 +386,15 @@ def _int8_layer(h: str, stacked: np.ndarray, layer: int, constants: dict[str, np
                      peak_floor=np.array([1e-30], np.float32), unit_scale=np.array(1.0, np.float32),
                      activation_zero=np.array(ACTIVATION_ZERO, np.uint8))
     return [Node("Abs", [h], [name + "abs"], name + "abs"),
-            Node("ReduceMax", [name + "abs"], [name + "peak_raw"], name + "peak", {"axes": [1], "keepdims": 1}),
+            Node("ReduceMax", [name + "abs"], [name + "peak_raw"], name + "peak", {"axes": [-1], "keepdims": 1}),
             Node("Max", [name + "peak_raw", "peak_floor"], [name + "peak"], name + "peak_floor"),
-            Node("Div", ["activation_levels", name + "peak"], [name + "to_codes"], name + "to_codes"),
-            Node("Mul", [h, name + "to_codes"], [name + "scaled"], name + "scale_input"),
+            Node("Div", [name + "peak", "activation_levels"], [name + "step"], name + "step"),
+            Node("Div", [h, name + "step"], [name + "scaled"], name + "scale_input"),
             Node("QuantizeLinear", [name + "scaled", "unit_scale", "activation_zero"], [name + "input_codes"],
                  name + "round_input"),
             Node("MatMulIntegerToFloat", [name + "input_codes", name + "codes", "unit_scale", name + "scales",
                                           "activation_zero"], [name + "coded"], name + "matmul", domain="com.microsoft"),
-            Node("Div", [name + "peak", "activation_levels"], [name + "from_codes"], name + "from_codes"),
-            Node("Mul", [name + "coded", name + "from_codes"], [name + "products"], name + "unscale"),
+            Node("Mul", [name + "coded", name + "step"], [name + "products"], name + "unscale"),
             Node("Add", [name + "products", f"expert{layer}_b_flat"], [f"layer{layer}_all"], name + "bias")]
 
 
