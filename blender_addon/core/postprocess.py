@@ -29,7 +29,7 @@ world coordinates, and converted here through `axes` alone.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -400,7 +400,6 @@ def post_process_motion(motion, ground_height=None, settings: Settings = DEFAULT
     """`post_process` on a rollout's `Motion` (Blender coordinates); returns a new Motion
     (contacts, times and the root's facing unchanged). Use it on motion synthesised with
     post_process=False; at 60 fps it gives what synthesize(post_process=True) gives."""
-    from dataclasses import replace
     result = post_process(axes.to_network(motion.positions), axes.rotations_to_network(matrix_from_quat(motion.rotations)),
                           motion.contacts, axes.to_network(motion.root_position), motion.fps, ground_height, settings)
     return replace(motion, positions=axes.to_blender(result.positions),

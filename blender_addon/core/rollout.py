@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import os
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import axes, skeleton
+from . import axes, postprocess, skeleton
 from .control_signal import (DEFAULT_CONTROL, DEFAULT_CORRECTION, FUTURE_FRAMES, KEPT_OFFSETS, AuthoredSignal,
                              TrajectoryBuffer, ground3, root_matrix)
 from .errors import ModelError
@@ -114,11 +114,8 @@ def _per_timeline(value, n: int) -> list:
 def _post_processed(m: _NetworkMotion, ground_height, previous=None, first_changed: int = 0):
     """(the motion post-processed, the pass's `postprocess.Result`); previous, first_changed: as
     `post_process` takes them."""
-    from dataclasses import replace
-
-    from .postprocess import post_process
-    done = post_process(m.positions, m.rotations, m.contacts, m.root_position, FPS, ground_height,
-                        previous=previous, first_changed=first_changed)
+    done = postprocess.post_process(m.positions, m.rotations, m.contacts, m.root_position, FPS, ground_height,
+                                    previous=previous, first_changed=first_changed)
     return replace(m, positions=done.positions, rotations=done.rotations, root_position=done.root_position), done
 
 
