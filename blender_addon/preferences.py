@@ -37,8 +37,9 @@ class MANN_AP_preferences(bpy.types.AddonPreferences):
 
     model_path: StringProperty(name="Model File", subtype="FILE_PATH", default="", options=BLEND_RELATIVE,
                                description="A trained MANN .onnx to use instead of the bundled model")
-    threads: IntProperty(name="Inference Threads", default=2, min=1, max=64,
-                         description="CPU threads for onnxruntime")
+    threads: IntProperty(name="Inference Threads", default=1, min=1, max=64,
+                         description="CPU threads for each network call: 1 is fastest with the 8-bit weights "
+                         "(a pack then bakes in groups on the other cores); more can help full-precision weights")
     engine: EnumProperty(name="Engine", items=_engine_items, description="Which inference engine bakes")
     weights: EnumProperty(name="Network Weights", default=DEFAULT_WEIGHTS.upper(), items=[
         ("INT8", "8-bit (fast)", "The expert weights rounded to 8-bit codes and multiplied in integers: about "

@@ -46,7 +46,7 @@ def _arguments():
     parser.add_argument("--fps", type=int, default=60, help="scene frame rate (default 60)")
     parser.add_argument("--insert-frames", type=int, default=0,
                         help="frames to key through keyframe_insert (default: all of the bake)")
-    parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2, as the add-on)")
+    parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (default 1, as the add-on)")
     parser.add_argument("--weights", choices=WEIGHTS, default=DEFAULT_WEIGHTS,
                         help=f"the network's expert weights (default {DEFAULT_WEIGHTS}, as the add-on)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
