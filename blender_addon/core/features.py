@@ -144,7 +144,7 @@ def encode_packed_input(samples: np.ndarray, bones: np.ndarray) -> np.ndarray:
     (position, forward, up, velocity): the run-time loop keeps its state in this layout."""
     lead = samples.shape[:-2]
     return np.concatenate([samples.reshape(lead + (NUM_SAMPLES * TRAJ_IN_WIDTH,)),
-                           bones.reshape(lead + (NUM_BONES * BONE_WIDTH,))], axis=-1).astype(np.float32)
+                           bones.reshape(lead + (NUM_BONES * BONE_WIDTH,))], axis=-1, dtype=np.float32)
 
 
 def decode_input(x: np.ndarray) -> tuple[Trajectory, BoneState]:

@@ -11,6 +11,7 @@ poses, bit for bit, on one machine.
 """
 from __future__ import annotations
 
+import math
 import os
 import threading
 from dataclasses import dataclass, replace
@@ -161,7 +162,7 @@ def _roll(engine, authored: AuthoredSignal, buffer: TrajectoryBuffer, bones: np.
             snapshots[k] = _Snapshot.take(buffer, bones)
         buffer.blend_toward(authored.window_parts(k, position, KEPT_OFFSETS), control)
         y = engine.run(encode_packed_input(buffer.network_samples(), bones))
-        if not np.isfinite(y.sum()):  # an unstable model: stop before the state turns to NaNs
+        if not math.isfinite(y.sum()):  # an unstable model: stop before the state turns to NaNs
             raise ModelError(f"The model's output stopped being finite {k / FPS:.1f} s into the path: "
                              "the model is unstable, so nothing was synthesised.")
         y = y.astype(np.float64)
