@@ -56,16 +56,17 @@ def test_the_buffer_reads_styles_blended_step_by_step_on_the_clock():
     for k in range(130):
         blended = blended + STYLE_BLEND * (signal.styles[:, k + KEPT_OFFSETS] - blended)
         states[k] = blended
-    for k in (0, 59, 60, 129):
-        np.testing.assert_array_equal(table[:, STYLE_PAD + k], states[k])
-    np.testing.assert_array_equal(gates[:, STYLE_PAD + 129], style_gate(states[129][:, 0]))
+    for k in (0, 59, 60, 129):  # summed in another order (by doubling): equal to rounding
+        np.testing.assert_allclose(table[:, STYLE_PAD + k], states[k], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(table[:, :STYLE_PAD], np.broadcast_to(states[-1][:, None], table[:, :STYLE_PAD].shape))
+    np.testing.assert_allclose(gates[:, STYLE_PAD + 129], style_gate(states[129][:, 0]), rtol=0, atol=1e-6)
     buffer = TrajectoryBuffer(signal)
     for step in (20, 75):
         buffer.step = step
         samples = buffer.network_samples()
-        np.testing.assert_array_equal(samples[:, 6:, 7:], states[step])
+        np.testing.assert_array_equal(samples[:, 6:, 7:], table[:, STYLE_PAD + step])
         for i, k in enumerate(range(step - 60, step, 10)):
-            np.testing.assert_array_equal(samples[:, i, 7:], states[max(k, -1)][:, 0])
+            np.testing.assert_allclose(samples[:, i, 7:], states[max(k, -1)][:, 0], rtol=0, atol=1e-15)
 
 
 def _straight_signal(hold: float = 0.0) -> AuthoredSignal:

@@ -32,6 +32,7 @@ from .rotations import normalize
 DEFAULT_CONTROL = 0.6     # tau: how strongly the authored path steers the future trajectory
 DEFAULT_CORRECTION = 0.6  # rho: how strongly the network's own prediction replaces the future
 STYLE_BLEND = 0.95        # styles follow the authored timeline almost at once
+STYLE_SCAN_FLOOR = 1e-20  # `AuthoredSignal.blended_styles` sums the blend's terms down to this weight
 TRAVEL_SPEED = 0.5        # m/s: authored travel at least this fast is never gated by style
 # From a trot to a canter the authored velocities are followed less and less (positions and
 # directions as ever): at speed the network's own sense of its gait steers through a bend better
@@ -200,7 +201,7 @@ class AuthoredSignal:
         last = self.speed.shape[1] - 1
         offsets = offsets.tolist()
         vectors, speeds = [], []
-        for vector_rows, speed_row, start in zip(vector_table, speed_table, self.progress(frame, root).tolist()):
+        for vector_rows, speed_row, start in zip(vector_table, speed_table, self._starts(frame, root)):
             rate = (frame + FUTURE_FRAMES - start) / FUTURE_FRAMES
             points, point_speeds = [], []
             for o in offsets:
@@ -230,43 +231,69 @@ class AuthoredSignal:
         steps the signal's length allows: index STYLE_PAD + k after step k, STYLE_PAD - 1 before
         the first (the authored styles at the kept offsets), and that first state before it too,
         so the past of the first steps reads it. The styles follow the clock, not the character,
-        so they are known before the rollout."""
+        so they are known before the rollout.
+
+        Step k's blend is s_k = keep s_(k-1) + STYLE_BLEND a_k (keep = 1 - STYLE_BLEND, a_k the
+        authored styles at the kept offsets from frame k), summed for all steps at once by doubling:
+        after the pass with shift d each s_k holds its terms back to k - 2d + 1 (keep^d times the
+        partial sums d steps before); the passes stop where keep^d is below STYLE_SCAN_FLOOR, as
+        the terms further back change no style (a share of 1 at most) by more than that."""
         steps = self.speed.shape[1] - FUTURE_FRAMES
         styles = np.empty((len(self.speed), STYLE_PAD + steps, len(KEPT_OFFSETS), NUM_STYLES))
-        blended = self.styles[:, KEPT_OFFSETS]
-        styles[:, :STYLE_PAD] = blended[:, None]
-        for k in range(steps):
-            blended = blended + STYLE_BLEND * (self.styles[:, k:k + FUTURE_FRAMES + 1:SAMPLE_STRIDE] - blended)
-            styles[:, STYLE_PAD + k] = blended
+        before = self.styles[:, KEPT_OFFSETS]
+        styles[:, :STYLE_PAD] = before[:, None]
+        blended = styles[:, STYLE_PAD:]
+        np.multiply(self.styles[:, np.arange(steps)[:, None] + KEPT_OFFSETS], STYLE_BLEND, out=blended)
+        keep = 1.0 - STYLE_BLEND
+        blended[:, 0] += keep * before
+        shift, factor = 1, keep
+        while shift < steps and factor > STYLE_SCAN_FLOOR:
+            blended[:, shift:] += factor * blended[:, :-shift]  # the right side is read before the sum is stored
+            shift, factor = 2 * shift, factor * factor
         return styles, style_gate(styles[:, :, 0])
 
     @cached_property
-    def _segments(self) -> tuple[np.ndarray, ...]:
-        """(B, L) each frame's path position x and z, (B, L - 1) the step from it to the next frame
-        in x and z and 1 / its squared length, and (L,) the frame numbers: contiguous rows for
-        `progress`."""
-        x, z = (np.ascontiguousarray(self.track[:, :, POS, axis]) for axis in (0, 1))
-        step_x, step_z = np.diff(x, axis=1), np.diff(z, axis=1)
-        inverse = 1.0 / np.maximum(step_x * step_x + step_z * step_z, 1e-12)
-        return x, z, step_x, step_z, inverse, np.arange(x.shape[1], dtype=np.float64)
+    def _vertex_terms(self) -> np.ndarray:
+        """(B, L, 4) per frame j the coefficients that give, times (x, z, 1, frame) of a root and a
+        reference frame, the cost `_starts` ranks frame j's path point by: its squared distance
+        plus (PROGRESS_TIE_BREAK x (j - frame)) squared, less the terms that are the same for every j."""
+        x, z = self.track[:, :, POS, 0], self.track[:, :, POS, 1]
+        j = np.arange(x.shape[1], dtype=np.float64)
+        tie = PROGRESS_TIE_BREAK * PROGRESS_TIE_BREAK
+        return np.ascontiguousarray(np.stack([-2.0 * x, -2.0 * z, x * x + z * z + tie * j * j,
+                                              np.broadcast_to(-2.0 * tie * j, x.shape)], axis=-1))
 
     def progress(self, frame: int, root: np.ndarray) -> np.ndarray:
         """(B,) the fractional 60 Hz frame of each timeline's path nearest to `root` (B, 2), searched
         from PROGRESS_BEHIND frames before `frame` to PROGRESS_AHEAD after (so a path that crosses
         itself is never confused with its other pass). Ties (a held point: many frames, one place)
         go to the frame nearest `frame`."""
+        return np.array(self._starts(frame, root))
+
+    def _starts(self, frame: int, root: np.ndarray) -> list[float]:
+        """`progress` as a list. The path point nearest to the root is searched among the frames'
+        points (one matrix product) and then on the two steps of the path at the nearest one: a
+        nearer point inside another step is nearer by less than half a step (at most 3.5 cm at
+        4 m/s), where the two passes of a path doubling back on itself touch."""
         lo, hi = max(0, frame - PROGRESS_BEHIND), min(self.track.shape[1] - 1, frame + PROGRESS_AHEAD)
         if hi == lo:
-            return np.full(len(root), float(lo))
-        x, z, step_x, step_z, inverse, frames = (a[..., lo:hi] for a in self._segments)
-        away_x, away_z = root[:, :1] - x, root[:, 1:] - z
-        t = (away_x * step_x + away_z * step_z) * inverse
-        np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
-        gap_x, gap_z = away_x - t * step_x, away_z - t * step_z
-        at = t + frames
-        late = PROGRESS_TIE_BREAK * (at - frame)
-        cost = gap_x * gap_x + gap_z * gap_z + late * late
-        return at[np.arange(len(root)), cost.argmin(axis=1)]
+            return [float(lo)] * len(root)
+        starts = []
+        for rows, terms, (x, z) in zip(self._tables[0], self._vertex_terms, root.tolist()):
+            j = int(terms[lo:hi + 1].dot(np.array((x, z, 1.0, frame))).argmin()) + lo
+            here, best, best_cost = complex(x, z), float(j), math.inf
+            for first in (j - 1, j) if lo < j < hi else ((j,) if j == lo else (j - 1,)):
+                point = rows[first][POS]
+                step = rows[first + 1][POS] - point
+                away = here - point
+                length_sq = step.real * step.real + step.imag * step.imag
+                t = min(max((away.real * step.real + away.imag * step.imag) / max(length_sq, 1e-12), 0.0), 1.0)
+                gap, late = away - t * step, PROGRESS_TIE_BREAK * (first + t - frame)
+                cost = gap.real * gap.real + gap.imag * gap.imag + late * late
+                if cost < best_cost:
+                    best, best_cost = first + t, cost
+            starts.append(best)
+        return starts
 
 
 # --- the trajectory buffer --------------------------------------------------------------------
