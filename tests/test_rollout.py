@@ -103,6 +103,24 @@ def test_a_late_character_sees_the_path_from_its_feet_and_is_asked_to_hurry():
     np.testing.assert_array_equal(window.styles, clock.styles)  # styles keep to the clock
 
 
+def test_progress_is_the_nearest_point_of_the_path_within_its_search():
+    """Against every step of the path searched in full (the nearest point of each, clamped to
+    it, ranked with the tie-break), for roots up to a metre off a wandering path with a hold."""
+    rng = np.random.default_rng(3)
+    positions = np.cumsum(rng.normal(scale=1.0, size=(12, 3)), axis=0) * [1.0, 1.0, 0.0]
+    signal = AuthoredSignal.from_timelines([Timeline(positions, np.eye(9)[np.ones(12, int)], np.r_[np.zeros(5), 1.5,
+                                                                                                  np.zeros(6)])])
+    path = signal.track[0, :, POS]
+    for frame in range(0, signal.track.shape[1], 17):
+        root = path[min(frame + int(rng.integers(-40, 25)), len(path) - 1)] + rng.normal(scale=0.4, size=2)
+        lo, hi = max(0, frame - 60), min(len(path) - 1, frame + 30)
+        start, step = path[lo:hi], path[lo + 1:hi + 1] - path[lo:hi]
+        t = np.clip(((root - start) * step).sum(-1) / np.maximum((step * step).sum(-1), 1e-12), 0.0, 1.0)
+        at = np.arange(lo, hi) + t
+        cost = ((root - start - t[:, None] * step) ** 2).sum(-1) + (1e-3 * (at - frame)) ** 2
+        assert signal.progress(frame, root[None])[0] == pytest.approx(at[cost.argmin()], abs=1e-9)
+
+
 def test_a_character_at_a_held_point_is_not_pulled_back_along_the_hold():
     signal = _straight_signal(hold=2.0)
     frame = 150  # point 2 is reached at 2 s (frame 120) and held until 4 s
