@@ -148,6 +148,20 @@ def test_quaternions_round_trip_and_stay_continuous():
     assert np.isfinite(m).all() and np.linalg.det(m) == pytest.approx(1.0)
 
 
+def test_quaternions_of_every_kind_of_rotation_give_their_matrices_back():
+    """Random rotations and the half turns about each axis (each of Shepperd's four pivots), in a
+    batch of any shape: w >= 0 and the matrix back."""
+    rng = np.random.default_rng(5)
+    rotations = matrix_from_quat(rng.normal(size=(40, 3, 4)))
+    rotations[0, 0], rotations[0, 1], rotations[0, 2] = np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])
+    rotations[1, 0] = np.eye(3)
+    q = quat_from_matrix(rotations)
+    assert q.shape == (40, 3, 4) and np.all(q[..., 0] >= 0)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(matrix_from_quat(q), rotations, atol=1e-12)
+    np.testing.assert_allclose(quat_from_matrix(rotations[1, 0]), [1.0, 0.0, 0.0, 0.0])
+
+
 def test_swing_is_the_smallest_proper_rotation_even_for_opposed_directions():
     rng = np.random.default_rng(11)
     a, b = rng.normal(size=(200, 3)), rng.normal(size=(200, 3))
