@@ -63,7 +63,8 @@ def test_the_buffer_reads_styles_blended_step_by_step_on_the_clock():
     buffer = TrajectoryBuffer(signal)
     for step in (20, 75):
         buffer.step = step
-        samples = buffer.network_samples()
+        samples = np.empty((2, 12, 16))
+        buffer.write_samples(samples)
         np.testing.assert_array_equal(samples[:, 6:, 7:], table[:, STYLE_PAD + step])
         for i, k in enumerate(range(step - 60, step, 10)):
             np.testing.assert_allclose(samples[:, i, 7:], states[max(k, -1)][:, 0], rtol=0, atol=1e-15)

@@ -197,7 +197,7 @@ class _TimedEngine:
 def _stage_costs(engine, timeline) -> dict[str, float]:
     """ms per frame of each stage of a one-wolf rollout, timed by wrapping the stages' functions."""
     from . import control_signal, rollout
-    spent = {"network": 0.0, "control signal": 0.0, "features": 0.0}
+    spent = {"network": 0.0, "control signal": 0.0}
     originals = []
 
     def wrap(owner, name, stage):
@@ -212,10 +212,9 @@ def _stage_costs(engine, timeline) -> dict[str, float]:
                 spent[stage] += time.perf_counter() - t
         setattr(owner, name, timed)
 
-    for name in ("blend_toward", "advance", "network_samples"):
+    for name in ("blend_toward", "advance", "write_samples"):
         wrap(control_signal.TrajectoryBuffer, name, "control signal")
     wrap(control_signal.AuthoredSignal, "window_parts", "control signal")
-    wrap(rollout, "encode_packed_input", "features")
     try:
         start = time.perf_counter()
         network = _TimedEngine(engine)
@@ -232,7 +231,7 @@ def _stage_costs(engine, timeline) -> dict[str, float]:
             setattr(owner, name, original)
     frames = int(np.ceil(timeline.duration * 60 - 1e-9))
     out = {k: v / frames * 1e3 for k, v in spent.items()}
-    out["pose and loop (bone transforms, skeleton fit, records)"] = total / frames * 1e3 - sum(out.values())
+    out["pose and loop (the input's bones, bone transforms, skeleton fit, records)"] = total / frames * 1e3 - sum(out.values())
     return out
 
 

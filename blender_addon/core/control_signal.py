@@ -10,7 +10,7 @@ One step (REFERENCE_IMPL.md §3.5, §3.9, with its flaws fixed):
 1. `blend_toward`: pull the future half of the buffer toward the authored
    timeline (re-timed from where the character is: `AuthoredSignal.window_parts`),
    by `control` (tau) times the style gate;
-2. `network_samples`: sample 12 points relative to the current root;
+2. `write_samples`: sample 12 points relative to the current root (into the network's input);
 3. `advance`: shift the past, move the root by the network's root motion
    (scaled by the style gate), and correct the future by the network's
    prediction, by `correction` (rho) times the style gate.
@@ -25,8 +25,8 @@ from functools import cached_property
 import numpy as np
 
 from . import axes
-from .features import (BUFFER_POINTS, BUFFER_ROOT, FPS, NUM_FUTURE_SAMPLES, NUM_STYLES, ROOT_SAMPLE,
-                       SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, SAMPLE_STYLES, STATIC_STYLES, STYLE_INDEX, TRAJ_IN_WIDTH)
+from .features import (BUFFER_POINTS, BUFFER_ROOT, FPS, NUM_FUTURE_SAMPLES, NUM_STYLES, OUTPUT, ROOT_SAMPLE,
+                       SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, SAMPLE_STYLES, STATIC_STYLES, STYLE_INDEX)
 from .rotations import normalize
 
 DEFAULT_CONTROL = 0.6     # tau: how strongly the authored path steers the future trajectory
@@ -173,21 +173,22 @@ class AuthoredSignal:
                               self.height[characters], self.frames[characters])
 
     def window(self, frame: int, root: np.ndarray | None = None) -> "AuthoredSignal":
-        """`window_parts` of all 51 points as a signal of its own (B, 51 frames; styles on the clock)."""
-        vectors, speed = self.window_parts(frame, root)
+        """`window_parts` of all 51 points as a signal of its own (B, 51 frames; styles on the clock),
+        root (B, 2) as (x, z)."""
+        vectors, speed = self.window_parts(frame, None if root is None else _complex_points(root))
         b, n = len(vectors), len(vectors[0])
         track = np.array(vectors, dtype=np.complex128).view(np.float64).reshape(b, n, 3, 2)
         return AuthoredSignal(track, np.array(speed), self.styles[:, frame:frame + n],
                               self.height[:, frame:frame + n], self.frames)
 
-    def window_parts(self, frame: int, root: np.ndarray | None = None,
+    def window_parts(self, frame: int, root: list[complex] | None = None,
                      offsets: np.ndarray = WINDOW_OFFSETS) -> tuple[list, list]:
         """The authored points for buffer indices 60 + offsets (offsets in 0..50) at reference
         frame `frame`: per character a list of their (position, direction, velocity) ground vectors
         (Python complex numbers x + iz, as `TrajectoryBuffer` keeps them) and a list of their speeds.
 
         Without `root`: the timeline's frames `frame + offsets`. With the characters'
-        root positions `root` (B, 2): the path from where each character is (`progress`) to where
+        root positions `root` (x + iz each): the path from where each character is (`progress`) to where
         the timeline will be at `frame + 50`, re-timed evenly over the 50 frames, velocities and
         speeds scaled to match. A character running late then sees the path start under its feet
         and a trajectory that asks it to hurry, instead of a path starting a metre ahead that it
@@ -268,9 +269,9 @@ class AuthoredSignal:
         from PROGRESS_BEHIND frames before `frame` to PROGRESS_AHEAD after (so a path that crosses
         itself is never confused with its other pass). Ties (a held point: many frames, one place)
         go to the frame nearest `frame`."""
-        return np.array(self._starts(frame, root))
+        return np.array(self._starts(frame, _complex_points(root)))
 
-    def _starts(self, frame: int, root: np.ndarray) -> list[float]:
+    def _starts(self, frame: int, root: list[complex]) -> list[float]:
         """`progress` as a list. The path point nearest to the root is searched among the frames'
         points (one matrix product) and then on the two steps of the path at the nearest one: a
         nearer point inside another step is nearer by less than half a step (at most 3.5 cm at
@@ -279,9 +280,9 @@ class AuthoredSignal:
         if hi == lo:
             return [float(lo)] * len(root)
         starts = []
-        for rows, terms, (x, z) in zip(self._tables[0], self._vertex_terms, root.tolist()):
-            j = int(terms[lo:hi + 1].dot(np.array((x, z, 1.0, frame))).argmin()) + lo
-            here, best, best_cost = complex(x, z), float(j), math.inf
+        for rows, terms, here in zip(self._tables[0], self._vertex_terms, root):
+            j = int(terms[lo:hi + 1].dot(np.array((here.real, here.imag, 1.0, frame))).argmin()) + lo
+            best, best_cost = float(j), math.inf
             for first in (j - 1, j) if lo < j < hi else ((j,) if j == lo else (j - 1,)):
                 point = rows[first][POS]
                 step = rows[first + 1][POS] - point
@@ -325,21 +326,19 @@ class TrajectoryBuffer:
         self.gates = gates.tolist()
         self.step = 0  # the loop's step this state enters
 
-    def roots(self) -> tuple[np.ndarray, np.ndarray]:
-        """(B, 2) each root's position and (B, 2) its facing, as (x, z)."""
-        return _positions_and_facings([points[0] for points in self.points])
+    def root_points(self) -> list[tuple[complex, complex]]:
+        """Each root's position and facing (x + iz)."""
+        return [(points[0][POS], points[0][DIR]) for points in self.points]
 
-    def last_step_transform(self) -> tuple[np.ndarray, np.ndarray]:
-        """(B, 3, 3) R and (B, 1, 3) t that take a network-frame point p relative to the root one
-        step ago (buffer index 59) to p @ R + t relative to the current root (index 60)."""
-        rotations, offsets = [], []
+    def last_step_moves(self) -> list[tuple[complex, complex]]:
+        """Per character (turn, shift): a ground point p (x + iz) relative to the root one step ago
+        (buffer index 59) is p * turn + shift relative to the current root (index 60)."""
+        moves = []
         for past, points in zip(self.past, self.points):
             (before, before_facing), (here, facing) = past[-1][:2], points[0][:2]
             to_here = to_local_factor(facing)
-            turn, shift = to_world_factor(before_facing) * to_here, (before - here) * to_here
-            rotations.append(((turn.real, 0.0, turn.imag), (0.0, 1.0, 0.0), (-turn.imag, 0.0, turn.real)))
-            offsets.append(((shift.real, 0.0, shift.imag),))
-        return np.array(rotations), np.array(offsets)
+            moves.append((to_world_factor(before_facing) * to_here, (before - here) * to_here))
+        return moves
 
     def blend_toward(self, authored: tuple, control: list[float]) -> None:
         """Pull the root's speed and the future toward this step's authored window at the kept
@@ -359,35 +358,34 @@ class TrajectoryBuffer:
                 p[VEL] += w_vel * (velocity - p[VEL])
                 p[SPEED] += w * (speed - p[SPEED])
 
-    def network_samples(self) -> np.ndarray:
-        """(B, 12, TRAJ_IN_WIDTH) the network's trajectory samples relative to the current root."""
-        values = []  # per character and sample: position, direction, velocity, speed
+    def write_samples(self, out: np.ndarray) -> None:
+        """The network's trajectory samples relative to the current root into `out` (B, 12,
+        features.TRAJ_IN_WIDTH): the trajectory part of the network's input, written where it is read."""
+        values = []  # per character and sample: position, direction, velocity, speed (its imaginary part 0)
         for past, points in zip(self.past, self.points):
             here, to_local = points[0][POS], to_local_factor(points[0][DIR])
             for p, d, v, s in [past[i] for i in _PAST_SAMPLES] + points:
                 values += ((p - here) * to_local, d * to_local, v * to_local, s)
-        b = len(self.points)
-        samples = np.empty((b, 2 * len(KEPT_OFFSETS), TRAJ_IN_WIDTH))
-        packed = np.array(values, dtype=np.complex128).view(np.float64).reshape(b, len(samples[0]), -1)
-        samples[..., :SAMPLE_STYLES.start] = packed[..., :SAMPLE_STYLES.start]
+        # The speeds' imaginary parts land on the first style, written after them.
+        out[..., :SAMPLE_STYLES.start + 1] = np.array(values, dtype=np.complex128).view(np.float64).reshape(
+            len(out), len(out[0]), SAMPLE_STYLES.start + 1)
         k = STYLE_PAD + self.step
-        samples[:, :ROOT_SAMPLE, SAMPLE_STYLES] = self.styles[:, k - BUFFER_ROOT:k:SAMPLE_STRIDE, 0]
-        samples[:, ROOT_SAMPLE:, SAMPLE_STYLES] = self.styles[:, k]
-        return samples
+        out[:, :ROOT_SAMPLE, SAMPLE_STYLES] = self.styles[:, k - BUFFER_ROOT:k:SAMPLE_STRIDE, 0]
+        out[:, ROOT_SAMPLE:, SAMPLE_STYLES] = self.styles[:, k]
 
-    def advance(self, root_motion: np.ndarray, predicted: np.ndarray, correction: list[float]) -> None:
-        """Apply one network step, correcting the future by `correction` (rho) per character.
+    def advance(self, y: np.ndarray, correction: list[float]) -> None:
+        """Apply one network step (its output y, (B, 367) float32), correcting the future by
+        `correction` (rho) per character.
 
-        root_motion: (B, 3) dx, dyaw, dz per second in the current root frame.
-        predicted: (B, 36) the network's 6 samples (the new root, +1/6 .. +5/6 s; position,
-        direction, velocity) in the new root frame: the output's trajectory block as it is. The
-        kept future points are its samples 1 .. 5.
+        y's root motion is dx, dyaw, dz per second in the current root frame; its trajectory block
+        the 6 samples (the new root, +1/6 .. +5/6 s; position, direction, velocity) in the new root
+        frame, of which the kept future points are samples 1 .. 5.
         """
-        n = len(predicted)
-        predicted = np.ascontiguousarray(predicted).view(np.complex128).reshape(n, -1, 3).tolist()
+        n = len(y)
+        predicted = y[:, OUTPUT.traj].view(np.complex64).reshape(n, -1, 3).tolist()
         after = STYLE_PAD + self.step  # the styles' state after this step's blend
         for b, (motion, samples, past, points, correction) in enumerate(zip(
-                root_motion.tolist(), predicted, self.past, self.points, correction)):
+                y[:, OUTPUT.root].tolist(), predicted, self.past, self.points, correction)):
             root = points[0]
             gate = max(self.gates[b][after], self.travel[b])
             past.append(tuple(root))  # the past shifts by a frame (the oldest drops out)
@@ -439,10 +437,9 @@ def _velocity_follow(speed: float) -> float:
     return 1.0 + (FAST_VELOCITY_FOLLOW - 1.0) * min(max((speed - low) / (high - low), 0.0), 1.0)
 
 
-def _positions_and_facings(roots: list) -> tuple[np.ndarray, np.ndarray]:
-    """(B, 2) positions and (B, 2) facings, as (x, z), of points' (position, direction, ...)."""
-    xz = np.array([root[:2] for root in roots], dtype=np.complex128).view(np.float64)
-    return xz[:, :2], xz[:, 2:]
+def _complex_points(xz: np.ndarray) -> list[complex]:
+    """(B, 2) ground points (x, z) as Python complex numbers x + iz."""
+    return np.ascontiguousarray(xz, dtype=np.float64).view(np.complex128)[:, 0].tolist()
 
 
 KEPT_OFFSETS = np.array([0, *SAMPLED_FUTURE])  # the root and the kept future points

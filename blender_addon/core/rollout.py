@@ -22,7 +22,7 @@ from . import axes, postprocess, skeleton
 from .control_signal import (DEFAULT_CONTROL, DEFAULT_CORRECTION, FUTURE_FRAMES, KEPT_OFFSETS, AuthoredSignal,
                              TrajectoryBuffer, ground3, root_matrix)
 from .errors import ModelError
-from .features import FPS, OUTPUT, encode_packed_input
+from .features import BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_SAMPLES, OUTPUT, TRAJ_IN_WIDTH
 from .rotations import make_continuous, matrix_from_axes, matrix_from_quat, normalize, quat_from_matrix, slerp
 
 
@@ -124,71 +124,116 @@ class _Records:
     """The 60 Hz states of a rollout (B characters, F frames), before the skeleton fit."""
 
     def __init__(self, n: int, frames: int):
-        self.root = np.empty((n, frames, 2))
-        self.facing = np.empty((n, frames, 2))
-        # Position, forward and up of each bone, relative to the root of the frame before (the
-        # first frame's: its own), as the loop keeps them.
-        self.bones = np.empty((n, frames, skeleton.NUM_BONES, 3, 3))
+        self.path = np.empty((n, frames, 2), np.complex128)  # the root's position and facing, x + iz
+        # Position, forward and up of each bone (9 numbers), relative to the root of the frame
+        # before (the first frame's: its own), as the loop keeps them.
+        self.bones = np.empty((n, frames, skeleton.NUM_BONES, 9))
         self.contacts = np.zeros((n, frames, len(skeleton.CONTACT_SITES)))  # raw: contact_smoothstep later
+
+    @property
+    def root(self) -> np.ndarray:
+        """(B, F, 2) the root's ground position (x, z)."""
+        return self.path.view(np.float64)[..., :2]
+
+    @property
+    def facing(self) -> np.ndarray:
+        """(B, F, 2) the root's facing (x, z)."""
+        return self.path.view(np.float64)[..., 2:]
 
     def copy_from(self, other: "_Records", frames: int) -> None:
         """Take over `other`'s first `frames` frames."""
-        for name in ("root", "facing", "bones", "contacts"):
+        for name in ("path", "bones", "contacts"):
             getattr(self, name)[:, :frames] = getattr(other, name)[:, :frames]
+
+
+# The bone state the loop carries, (B, 27, STATE_WIDTH) per bone: a 1, what the network reads
+# (position, forward, up, velocity relative to the root a step before the current one, the buffer's
+# index 59) and the network's predicted position, so that one product (`_Smoothing`) smooths it.
+STATE_WIDTH = BONE_WIDTH + 4
+_READ = slice(1, BONE_WIDTH + 1)  # what the network reads
+_POSITION, _POSE = slice(1, 4), slice(1, 10)  # the position; position, forward and up
+_PREDICTED = slice(4, STATE_WIDTH)  # the state's forward, up, velocity and predicted position ...
+# ... as they stand in each bone's block of the network's output (position, forward, up, velocity).
+_PREDICTED_COLUMNS = np.array([OUTPUT.bones.start + BONE_WIDTH * bone + c for bone in range(skeleton.NUM_BONES)
+                               for c in (*range(3, BONE_WIDTH), 0, 1, 2)])
 
 
 def _start(authored: AuthoredSignal) -> tuple[TrajectoryBuffer, np.ndarray]:
     """The trajectory buffer and the bone state before the first step: standing at the first
-    point, facing along the path. The bone state is one array (B, 27, 4, 3): position, forward,
-    up, velocity per bone relative to the root a step before the current one (the buffer's index
-    59), as the network reads them."""
+    point, facing along the path."""
     buffer = TrajectoryBuffer(authored)
     stand_pos, stand_rot = skeleton.standing_pose()
-    bones = np.zeros((len(authored.frames), skeleton.NUM_BONES, 4, 3))
-    bones[:, :, 0], bones[:, :, 1], bones[:, :, 2] = stand_pos, stand_rot[..., :, 2], stand_rot[..., :, 1]
-    return buffer, bones
+    state = np.zeros((len(authored.frames), skeleton.NUM_BONES, STATE_WIDTH))
+    state[..., 0], state[..., 1:4], state[..., 4:7], state[..., 7:10] = 1.0, stand_pos, stand_rot[..., :, 2], stand_rot[..., :, 1]
+    return buffer, state
 
 
-def _roll(engine, authored: AuthoredSignal, buffer: TrajectoryBuffer, bones: np.ndarray, records: _Records,
+class _Smoothing:
+    """The pose step as one product per character: a bone's new position (relative to the current
+    root) is the mean of its last one moved into the current root frame and the network's
+    prediction plus its velocity over a frame, state @ matrix (B, STATE_WIDTH, 3)."""
+
+    def __init__(self, n: int):
+        self.matrix = np.zeros((n, STATE_WIDTH, 3))
+        self.matrix[:, 10:13] = (0.5 / FPS) * np.eye(3)  # the velocity
+        self.matrix[:, 13:16] = 0.5 * np.eye(3)  # the predicted position
+
+    def set_moves(self, moves: list[tuple[complex, complex]]) -> None:
+        """The last step's (turn, shift) of each character (`TrajectoryBuffer.last_step_moves`): a
+        network-frame point (x, y, z) moves to (x c - z s, y, x s + z c) + (shift, 0), turn = c + is."""
+        rows = []  # of the 1 and of the last position
+        for turn, shift in moves:
+            c, s = 0.5 * turn.real, 0.5 * turn.imag
+            rows += (0.5 * shift.real, 0.0, 0.5 * shift.imag, c, 0.0, s, 0.0, 0.5, 0.0, -s, 0.0, c)
+        self.matrix[:, :4] = np.array(rows).reshape(len(moves), 4, 3)
+
+
+def _roll(engine, authored: AuthoredSignal, buffer: TrajectoryBuffer, state: np.ndarray, records: _Records,
           first: int, frames: int, control, correction, report_every: int, snapshots: dict | None = None):
-    """Steps `first` .. frames - 2 of the loop, the state (buffer, bones) entering step `first`
+    """Steps `first` .. frames - 2 of the loop, the state (buffer, bones: `_start`) entering step `first`
     given and records 0 .. first already filled in. Yields the fraction done every `report_every`
     frames. snapshots: filled with the state entering every SNAPSHOT_EVERY-th step (`_Snapshot`)."""
-    n = len(bones)
+    n = len(state)
     control, correction = (np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).tolist() for v in (control, correction))
-    position, _ = buffer.roots()
+    # The network's input, written in place each step: a step is a few numpy calls, each of which
+    # costs several times its warm time after the network's call has filled the caches.
+    x = np.empty((n, INPUT_DIM), np.float32)
+    samples, x_bones = (x[:, INPUT.traj].reshape(n, NUM_SAMPLES, TRAJ_IN_WIDTH),
+                        x[:, INPUT.bones].reshape(n, skeleton.NUM_BONES, BONE_WIDTH))
+    smoothing = _Smoothing(n)
+    positions = [position for position, _ in buffer.root_points()]
     for k in range(first, frames - 1):
         if snapshots is not None and k % SNAPSHOT_EVERY == 0 and k not in snapshots:
-            snapshots[k] = _Snapshot.take(buffer, bones)
-        buffer.blend_toward(authored.window_parts(k, position, KEPT_OFFSETS), control)
-        y = engine.run(encode_packed_input(buffer.network_samples(), bones))
+            snapshots[k] = _Snapshot.take(buffer, state)
+        buffer.blend_toward(authored.window_parts(k, positions, KEPT_OFFSETS), control)
+        buffer.write_samples(samples)
+        x_bones[...] = state[..., _READ]
+        y = engine.run(x)
         if not math.isfinite(y.sum()):  # an unstable model: stop before the state turns to NaNs
             raise ModelError(f"The model's output stopped being finite {k / FPS:.1f} s into the path: "
                              "the model is unstable, so nothing was synthesised.")
-        y = y.astype(np.float64)
-        rotation, offset = buffer.last_step_transform()
-        buffer.advance(y[:, OUTPUT.root], y[:, OUTPUT.traj], correction)
-        position, facing = buffer.roots()
+        smoothing.set_moves(buffer.last_step_moves())
+        buffer.advance(y, correction)
+        roots = buffer.root_points()
+        positions = [position for position, _ in roots]
 
         # Pose: predicted relative to the root before this step's move (its axes unit vectors, as
         # every engine's features.unit_axes makes them), which is what the next step reads;
         # positions smoothed against their velocity-integrated previous values.
-        predicted = y[:, OUTPUT.bones].reshape(bones.shape)
-        predicted[:, :, 0] = 0.5 * (bones[:, :, 0] @ rotation + offset + predicted[:, :, 0]
-                                    + predicted[:, :, 3] * (1.0 / FPS))
-        bones = predicted
-        records.root[:, k + 1], records.facing[:, k + 1] = position, facing
-        records.bones[:, k + 1] = bones[:, :, :3]
+        state[..., _PREDICTED] = y[:, _PREDICTED_COLUMNS].reshape(n, skeleton.NUM_BONES, BONE_WIDTH)
+        state[..., _POSITION] = state @ smoothing.matrix
+        records.path[:, k + 1] = roots
+        records.bones[:, k + 1] = state[..., _POSE]
         records.contacts[:, k + 1] = y[:, OUTPUT.contacts]
         if (k + 1) % report_every == 0:
             yield (k + 1) / frames
     if snapshots is not None and (frames - 1) % SNAPSHOT_EVERY == 0 and frames - 1 not in snapshots:
-        snapshots[frames - 1] = _Snapshot.take(buffer, bones)
+        snapshots[frames - 1] = _Snapshot.take(buffer, state)
 
 
-def _first_records(buffer: TrajectoryBuffer, bones: np.ndarray, records: _Records) -> None:
-    records.root[:, 0], records.facing[:, 0] = buffer.roots()
-    records.bones[:, 0] = bones[:, :, :3]
+def _first_records(buffer: TrajectoryBuffer, state: np.ndarray, records: _Records) -> None:
+    records.path[:, 0] = buffer.root_points()
+    records.bones[:, 0] = state[..., _POSE]
     records.contacts[:, 0] = 1.0  # standing on all fours (contact_smoothstep keeps 1)
 
 
@@ -200,7 +245,7 @@ def _network_motion(authored: AuthoredSignal, records: _Records, b: int, duratio
     height = authored.height[b, :f]
     # Frame j's bones are relative to the root of frame j - 1 (the first frame's to its own).
     frame_of = np.maximum(np.arange(first, f) - 1, 0)
-    local = records.bones[b, first:f]
+    local = records.bones[b, first:f].reshape(f - first, skeleton.NUM_BONES, 3, 3)
     world = (local.reshape(len(local), -1, 3) @ np.swapaxes(root_matrix(records.facing[b, frame_of]), -1, -2)
              ).reshape(local.shape)
     positions = world[:, :, 0] + ground3(records.root[b, frame_of])[:, None]
@@ -236,10 +281,10 @@ def _roll_motions(engine, authored: AuthoredSignal, control, correction, duratio
     """The rollout of every character of `authored` in one batch from the start: yields the
     fraction done every `report_every` frames and returns their motions (`_network_motion`)."""
     frames = int(authored.frames.max())
-    buffer, bones = _start(authored)
+    buffer, state = _start(authored)
     records = _Records(len(authored.frames), frames)
-    _first_records(buffer, bones, records)
-    yield from _roll(engine, authored, buffer, bones, records, 0, frames, control, correction, report_every)
+    _first_records(buffer, state, records)
+    yield from _roll(engine, authored, buffer, state, records, 0, frames, control, correction, report_every)
     return [_network_motion(authored, records, b, duration) for b, duration in enumerate(durations)]
 
 
@@ -318,18 +363,18 @@ READ_AHEAD = FUTURE_FRAMES + 1
 
 @dataclass
 class _Snapshot:
-    """The loop's whole state entering a step: the bone state and the trajectory buffer."""
-    bones: np.ndarray
+    """The loop's whole state entering a step: the bone state (`_start`) and the trajectory buffer."""
+    state: np.ndarray
     buffer: tuple  # TrajectoryBuffer.snapshot()
 
     @classmethod
-    def take(cls, buffer: TrajectoryBuffer, bones: np.ndarray) -> "_Snapshot":
-        return cls(bones.copy(), buffer.snapshot())
+    def take(cls, buffer: TrajectoryBuffer, state: np.ndarray) -> "_Snapshot":
+        return cls(state.copy(), buffer.snapshot())
 
     def restore(self, buffer: TrajectoryBuffer) -> np.ndarray:
         """Put the buffer back into this state; returns (a copy of) the bone state."""
         buffer.restore(self.buffer)
-        return self.bones.copy()
+        return self.state.copy()
 
 
 @dataclass
@@ -412,16 +457,16 @@ def synthesize_cached_steps(engine, timeline, fps: float = FPS, control: float =
     authored = AuthoredSignal.from_timelines([timeline], settle=settle)
     frames = int(authored.frames[0])
     restart = restart_frame(cache, engine, authored, control, correction)
-    buffer, bones = _start(authored)
+    buffer, state = _start(authored)
     records = _Records(1, frames)
     snapshots: dict = {}
     if restart:
         records.copy_from(cache.records, restart + 1)
         snapshots = {k: v for k, v in cache.snapshots.items() if k <= restart}
-        bones = cache.snapshots[restart].restore(buffer)
+        state = cache.snapshots[restart].restore(buffer)
     else:
-        _first_records(buffer, bones, records)
-    yield from _roll(engine, authored, buffer, bones, records, restart, frames, control, correction,
+        _first_records(buffer, state, records)
+    yield from _roll(engine, authored, buffer, state, records, restart, frames, control, correction,
                      report_every, snapshots)
     network = _network_motion(authored, records, 0, timeline.duration + float(settle),
                               cache.network if restart else None, restart)
