@@ -9,7 +9,7 @@ VENV45 := .venv-bpy45
 PY45 := $(VENV45)/bin/python
 STAMP45 := $(VENV45)/.installed
 
-.PHONY: demo test test-core test-blender test-blender-4.5 bench bench-bake bench-rig quality system-deps clean
+.PHONY: demo test test-core test-blender test-blender-4.5 bench bench-against bench-bake bench-rig quality system-deps clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -52,6 +52,11 @@ test-blender-4.5: $(STAMP45) system-deps
 
 bench: $(STAMP)
 	$(PY) -m blender_addon.core bench
+
+# The engine against an earlier revision's in one process (default: the code when "Live preview" was filed).
+REV ?= 911da0a
+bench-against: $(STAMP)
+	$(PY) tests/bench_against.py $(REV)
 
 bench-bake: $(STAMP) system-deps
 	$(PY) tests/run_in_blender.py --bench
