@@ -103,19 +103,33 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def quat_from_matrix(m: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) with w >= 0, robust for every rotation (Shepperd's method)."""
+    """(w, x, y, z) with w >= 0, robust for every rotation (Shepperd's method: each rotation's
+    quaternion from the largest of 1 + trace and 1 + 2 m_ii - trace, computed only for the
+    rotations it is the largest for)."""
     m = np.asarray(m, dtype=np.float64)
-    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cands = np.stack([
-        np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
-        np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-        np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr, m[..., 1, 2] + m[..., 2, 1]], -1),
-        np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - tr], -1),
-    ], -2)
-    diag = np.stack([tr, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1)
-    best = np.argmax(diag, axis=-1)
-    q = np.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    diagonal = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1)
+    trace = diagonal.sum(-1)
+    best = np.argmax(np.concatenate([trace[..., None], diagonal], -1), axis=-1)
+    q = np.empty(m.shape[:-2] + (4,))
+    for pivot in range(4):
+        chosen = best == pivot
+        if not chosen.any():
+            continue
+        r, t = m[chosen], trace[chosen]
+        # The off-diagonal pairs' differences (4 w x, 4 w y, 4 w z) and sums (4 y z, 4 x z, 4 x y).
+        wx, wy, wz = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+        yz, xz, xy = r[:, 1, 2] + r[:, 2, 1], r[:, 0, 2] + r[:, 2, 0], r[:, 0, 1] + r[:, 1, 0]
+        if pivot == 0:
+            scaled = (1.0 + t, wx, wy, wz)
+        elif pivot == 1:
+            scaled = (wx, 1.0 + 2.0 * r[:, 0, 0] - t, xy, xz)
+        elif pivot == 2:
+            scaled = (wy, xy, 1.0 + 2.0 * r[:, 1, 1] - t, yz)
+        else:
+            scaled = (wz, xz, yz, 1.0 + 2.0 * r[:, 2, 2] - t)
+        part = np.stack(scaled, -1)
+        part /= np.sqrt(np.einsum("ij,ij->i", part, part))[:, None]
+        q[chosen] = part
     return np.where(q[..., :1] < 0, -q, q)
 
 
