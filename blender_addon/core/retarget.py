@@ -115,16 +115,6 @@ def rig_size(legs: np.ndarray) -> float:
     return min(ratios)
 
 
-def _inverse(m: np.ndarray) -> np.ndarray:
-    """Inverse of rigid 4 x 4 matrices (rotation and translation only)."""
-    out = np.zeros_like(m)
-    rot_t = np.swapaxes(m[..., :3, :3], -1, -2)
-    out[..., :3, :3] = rot_t
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rot_t, m[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
 def _targets(rig: TargetRig, positions, rotations, root_position, root_rotation, root_travels: bool):
     """Each keyed bone's wanted pose (F, K, 4, 4) from the source motion (step 1 and 2); a
     ROOT_SOURCE bone stays at its rest pose unless `root_travels`."""
@@ -160,17 +150,22 @@ def _hip_shift(rig: TargetRig, pose: np.ndarray, positions: np.ndarray) -> np.nd
 
 def _forward(rig: TargetRig, wanted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bases (F, K, 4, 4) reaching the wanted orientations (and locations, where keyed), and the
-    poses (F, K, 4, 4) they give, drivers first."""
-    pose = np.empty_like(wanted)
-    basis = np.zeros_like(wanted)
-    basis[..., 3, 3] = 1.0
+    poses (F, K, 4, 4) they give, drivers first. The carried frames are rigid, so a bone's pose
+    (carried @ basis) turns as wanted and sits where wanted if it keys its location, else where
+    it is carried."""
+    pose = np.zeros_like(wanted)
+    pose[..., 3, 3] = 1.0
+    basis = pose.copy()
     for k, bone in enumerate(rig.bones):
         carried = bone.carry if bone.driver == ARMATURE else pose[:, bone.driver] @ bone.carry
-        local = _inverse(carried) @ wanted[:, k]
-        basis[:, k, :3, :3] = local[..., :3, :3]
+        back = np.swapaxes(carried[..., :3, :3], -1, -2)  # the carried frame's inverse turn
+        basis[:, k, :3, :3] = back @ wanted[:, k, :3, :3]
+        pose[:, k, :3, :3] = wanted[:, k, :3, :3]
         if bone.keys_location:
-            basis[:, k, :3, 3] = local[..., :3, 3]
-        pose[:, k] = carried @ basis[:, k]
+            basis[:, k, :3, 3] = (back @ (wanted[:, k, :3, 3] - carried[..., :3, 3])[..., None])[..., 0]
+            pose[:, k, :3, 3] = wanted[:, k, :3, 3]
+        else:
+            pose[:, k, :3, 3] = carried[..., :3, 3]
     return basis, pose
 
 
