@@ -109,14 +109,20 @@ def rotate_joint(positions: np.ndarray, rotations: np.ndarray, joint, rotation: 
                  pivot: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Turn a joint and its whole subtree rigidly by the world rotation (..., 3, 3) about
     the joint (or about `pivot`, which moves the joint itself too)."""
+    positions, rotations = positions.copy(), rotations.copy()
+    _rotate_joint_in_place(positions, rotations, joint, rotation, pivot)
+    return positions, rotations
+
+
+def _rotate_joint_in_place(positions: np.ndarray, rotations: np.ndarray, joint, rotation: np.ndarray,
+                           pivot: np.ndarray | None = None) -> None:
+    """`rotate_joint` on the arrays given (a chain of turns copies the pose once, not per turn)."""
     j = _index(joint)
     sub = SUBTREES[j]
-    positions, rotations = positions.copy(), rotations.copy()
     origin = (positions[..., j, :] if pivot is None else np.asarray(pivot, dtype=np.float64))[..., None, :]
     rotation = np.asarray(rotation, dtype=np.float64)[..., None, :, :]
     positions[..., sub, :] = origin + _matvec(rotation, positions[..., sub, :] - origin)
     rotations[..., sub, :, :] = rotation @ rotations[..., sub, :, :]
-    return positions, rotations
 
 
 def translate(positions: np.ndarray, rotations: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,20 +269,20 @@ def solve_leg(positions: np.ndarray, rotations: np.ndarray, chain, target: np.nd
                           positions[..., site, :] - positions[..., paw, :])
     paw_target = target - _matvec(paw_rotation, site_in_paw)
 
-    pos, rot = positions, rotations
+    pos, rot = positions.copy(), rotations.copy()
     reach_limit = (1.0 - 2 * softness) * (np.linalg.norm(pos[..., lower, :] - pos[..., upper, :], axis=-1)
                                           + np.linalg.norm(pos[..., paw, :] - pos[..., lower, :], axis=-1))
     for j in leading:
         fraction = _lead_fraction(pos[..., j, :], pos[..., upper, :], pos[..., paw, :], paw_target,
                                   lead_fraction, reach_limit)
         turn = swing(pos[..., paw, :] - pos[..., j, :], paw_target - pos[..., j, :], fraction)
-        pos, rot = rotate_joint(pos, rot, j, turn)
+        _rotate_joint_in_place(pos, rot, j, turn)
     hinge = rot[..., lower, :, 2]  # the knee/elbow's local Z is close to its bend axis in the dog rig
     upper_turn, lower_turn, _ = two_bone(pos[..., upper, :], pos[..., lower, :], pos[..., paw, :],
                                          paw_target, hinge, softness, bend_toward)
-    pos, rot = rotate_joint(pos, rot, upper, upper_turn)
-    pos, rot = rotate_joint(pos, rot, lower, lower_turn @ np.swapaxes(upper_turn, -1, -2))
-    pos, rot = rotate_joint(pos, rot, paw, paw_rotation @ np.swapaxes(rot[..., paw, :, :], -1, -2))
+    _rotate_joint_in_place(pos, rot, upper, upper_turn)
+    _rotate_joint_in_place(pos, rot, lower, lower_turn @ np.swapaxes(upper_turn, -1, -2))
+    _rotate_joint_in_place(pos, rot, paw, paw_rotation @ np.swapaxes(rot[..., paw, :, :], -1, -2))
     return blend(positions, rotations, pos, rot, weight)
 
 
