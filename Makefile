@@ -50,11 +50,14 @@ test-blender: $(STAMP) system-deps
 test-blender-4.5: $(STAMP45) system-deps
 	$(PY45) tests/run_in_blender.py
 
-bench: $(STAMP)
-	$(PY) -m blender_addon.core bench
-
 # The engine against an earlier revision's in one process (default: the code when "Live preview" was filed).
 REV ?= 911da0a
+
+# The engine's figures, then its ratio to REV's in the same run (bench-against).
+bench: $(STAMP)
+	$(PY) -m blender_addon.core bench
+	$(PY) tests/bench_against.py $(REV)
+
 bench-against: $(STAMP)
 	$(PY) tests/bench_against.py $(REV)
 
