@@ -148,3 +148,21 @@ def test_bench_reports_network_and_rollout_speed(stand_in_model):
     assert "per frame, one wolf: network" in out and "(2026-12-18: network 0.25 ms" in out
     for where in ("end", "middle"):
         assert f"refresh after moving the point at the {where} " in out
+
+
+def _bench_against(*args):
+    return subprocess.run([sys.executable, str(ROOT / "tests" / "bench_against.py"), *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.skipif(not (ROOT / ".git").exists(), reason="make bench-against reads the repository's history")
+def test_bench_against_an_earlier_revision_prints_both_and_their_ratio():
+    """Against this checkout's own last commit (the ratios near 1), and one sentence for a revision git
+    does not know."""
+    result = _bench_against("HEAD", "--rounds", 1, "--seconds", 1, "--wolves", 2)
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stdout.splitlines() if line.startswith(("1 wolf", "2 wolf"))]
+    assert len(lines) == 2 and all("HEAD" in line and "this checkout" in line and "x)" in line for line in lines)
+    result = _bench_against("no-such-revision", "--rounds", 1)
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert "git cannot take out revision 'no-such-revision'" in result.stderr + result.stdout
