@@ -146,13 +146,14 @@ class _Records:
             getattr(self, name)[:, :frames] = getattr(other, name)[:, :frames]
 
 
-# The bone state the loop carries, (B, 27, STATE_WIDTH) per bone: a 1, what the network reads
+# The bone state the loop carries, (B, 27, STATE_WIDTH) per bone: a 1, then what the network reads
 # (position, forward, up, velocity relative to the root a step before the current one, the buffer's
-# index 59) and the network's predicted position, so that one product (`_Smoothing`) smooths it.
-STATE_WIDTH = BONE_WIDTH + 4
-_READ = slice(1, BONE_WIDTH + 1)  # what the network reads
-_POSITION, _POSE = slice(1, 4), slice(1, 10)  # the position; position, forward and up
-_PREDICTED = slice(4, STATE_WIDTH)  # the state's forward, up, velocity and predicted position ...
+# index 59), then the network's predicted position, so that one product (`_Smoothing`) smooths it.
+STATE_WIDTH = 1 + BONE_WIDTH + 3
+_READ = slice(1, 1 + BONE_WIDTH)  # what the network reads; in it:
+_POSITION, _POSE, _VELOCITY = slice(1, 4), slice(1, 10), slice(10, 13)  # position; with forward and up; velocity
+_PREDICTION = slice(13, 16)
+_PREDICTED = slice(4, STATE_WIDTH)  # forward, up, velocity and the prediction, ...
 # ... as they stand in each bone's block of the network's output (position, forward, up, velocity).
 _PREDICTED_COLUMNS = np.array([OUTPUT.bones.start + BONE_WIDTH * bone + c for bone in range(skeleton.NUM_BONES)
                                for c in (*range(3, BONE_WIDTH), 0, 1, 2)])
@@ -164,7 +165,8 @@ def _start(authored: AuthoredSignal) -> tuple[TrajectoryBuffer, np.ndarray]:
     buffer = TrajectoryBuffer(authored)
     stand_pos, stand_rot = skeleton.standing_pose()
     state = np.zeros((len(authored.frames), skeleton.NUM_BONES, STATE_WIDTH))
-    state[..., 0], state[..., 1:4], state[..., 4:7], state[..., 7:10] = 1.0, stand_pos, stand_rot[..., :, 2], stand_rot[..., :, 1]
+    state[..., 0] = 1.0
+    state[..., _POSE] = np.concatenate([stand_pos, stand_rot[..., :, 2], stand_rot[..., :, 1]], axis=-1)
     return buffer, state
 
 
@@ -175,28 +177,28 @@ class _Smoothing:
 
     def __init__(self, n: int):
         self.matrix = np.zeros((n, STATE_WIDTH, 3))
-        self.matrix[:, 10:13] = (0.5 / FPS) * np.eye(3)  # the velocity
-        self.matrix[:, 13:16] = 0.5 * np.eye(3)  # the predicted position
+        self.matrix[:, _VELOCITY] = (0.5 / FPS) * np.eye(3)
+        self.matrix[:, _PREDICTION] = 0.5 * np.eye(3)
 
     def set_moves(self, moves: list[tuple[complex, complex]]) -> None:
         """The last step's (turn, shift) of each character (`TrajectoryBuffer.last_step_moves`): a
         network-frame point (x, y, z) moves to (x c - z s, y, x s + z c) + (shift, 0), turn = c + is."""
-        rows = []  # of the 1 and of the last position
+        rows = []  # of the 1 and of the last position (state columns 0 .. 3)
         for turn, shift in moves:
             c, s = 0.5 * turn.real, 0.5 * turn.imag
             rows += (0.5 * shift.real, 0.0, 0.5 * shift.imag, c, 0.0, s, 0.0, 0.5, 0.0, -s, 0.0, c)
-        self.matrix[:, :4] = np.array(rows).reshape(len(moves), 4, 3)
+        self.matrix[:, :_POSITION.stop] = np.array(rows).reshape(len(moves), _POSITION.stop, 3)
 
 
 def _roll(engine, authored: AuthoredSignal, buffer: TrajectoryBuffer, state: np.ndarray, records: _Records,
           first: int, frames: int, control, correction, report_every: int, snapshots: dict | None = None):
-    """Steps `first` .. frames - 2 of the loop, the state (buffer, bones: `_start`) entering step `first`
+    """Steps `first` .. frames - 2 of the loop, the state (buffer, bone state: `_start`) entering step `first`
     given and records 0 .. first already filled in. Yields the fraction done every `report_every`
     frames. snapshots: filled with the state entering every SNAPSHOT_EVERY-th step (`_Snapshot`)."""
     n = len(state)
     control, correction = (np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).tolist() for v in (control, correction))
     # The network's input, written in place each step: a step is a few numpy calls, each of which
-    # costs several times its warm time after the network's call has filled the caches.
+    # costs several times its warm time after the network's call has pushed the rest out of the caches.
     x = np.empty((n, INPUT_DIM), np.float32)
     samples, x_bones = (x[:, INPUT.traj].reshape(n, NUM_SAMPLES, TRAJ_IN_WIDTH),
                         x[:, INPUT.bones].reshape(n, skeleton.NUM_BONES, BONE_WIDTH))
