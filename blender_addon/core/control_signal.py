@@ -283,7 +283,7 @@ class AuthoredSignal:
         for rows, terms, here in zip(self._tables[0], self._vertex_terms, root):
             j = int(terms[lo:hi + 1].dot(np.array((here.real, here.imag, 1.0, frame))).argmin()) + lo
             best, best_cost = float(j), math.inf
-            for first in (j - 1, j) if lo < j < hi else ((j,) if j == lo else (j - 1,)):
+            for first in range(max(j - 1, lo), min(j + 1, hi)):  # the steps lo .. hi - 1 that touch j
                 point = rows[first][POS]
                 step = rows[first + 1][POS] - point
                 away = here - point
