@@ -130,21 +130,15 @@ def _bones_from_flat(flat: np.ndarray) -> BoneState:
 def encode_input(traj: Trajectory, bones: BoneState) -> np.ndarray:
     """Pack 12 trajectory samples and 27 bones into (..., 516) float32."""
     samples = np.concatenate([traj.pos, traj.dir, traj.vel, traj.speed[..., None], traj.styles], axis=-1)
-    stacked = np.stack([bones.pos, bones.fwd, bones.up, bones.vel], axis=-2)
-    return encode_packed_input(samples, stacked)
+    stacked = np.concatenate([bones.pos, bones.fwd, bones.up, bones.vel], axis=-1)
+    lead = samples.shape[:-2]
+    return np.concatenate([samples.reshape(lead + (NUM_SAMPLES * TRAJ_IN_WIDTH,)),
+                           stacked.reshape(lead + (NUM_BONES * BONE_WIDTH,))], axis=-1, dtype=np.float32)
 
 
 # The columns of one packed trajectory sample (TRAJ_IN_WIDTH wide), as the input lays them out.
 SAMPLE_POS, SAMPLE_DIR, SAMPLE_VEL, SAMPLE_SPEED, SAMPLE_STYLES = (slice(0, 2), slice(2, 4), slice(4, 6), 6,
                                                                    slice(7, TRAJ_IN_WIDTH))
-
-
-def encode_packed_input(samples: np.ndarray, bones: np.ndarray) -> np.ndarray:
-    """`encode_input` of samples already packed (..., 12, TRAJ_IN_WIDTH) and bones as (..., 27, 4, 3)
-    (position, forward, up, velocity): the run-time loop keeps its state in this layout."""
-    lead = samples.shape[:-2]
-    return np.concatenate([samples.reshape(lead + (NUM_SAMPLES * TRAJ_IN_WIDTH,)),
-                           bones.reshape(lead + (NUM_BONES * BONE_WIDTH,))], axis=-1, dtype=np.float32)
 
 
 def decode_input(x: np.ndarray) -> tuple[Trajectory, BoneState]:
