@@ -17,7 +17,6 @@ import importlib
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -52,9 +51,7 @@ def _fastest(runs: dict, rounds: int) -> dict[str, float]:
     best = {name: float("inf") for name in runs}
     for _ in range(rounds):
         for name, run in runs.items():
-            start = time.perf_counter()
-            run()
-            best[name] = min(best[name], time.perf_counter() - start)
+            best[name] = min(best[name], bench._timed(run))
     return best
 
 
@@ -75,7 +72,7 @@ def main(argv=None) -> int:
         for wolves in (1, args.wolves):
             timelines = [bench._bench_path(args.seconds, seed) for seed in range(wolves)]
             old_timelines = [OldTimeline(t.positions, t.styles, np.zeros(len(t.positions))) for t in timelines]
-            frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
+            frames = bench._path_frames(timelines)
             runs = {args.revision: lambda: old_synthesize(old_engine, old_timelines, fps=60, post_process=False),
                     "this checkout": lambda: synthesize(engine, timelines, fps=60, post_process=False)}
             groups = len(pack_groups(wolves, workers))

@@ -113,6 +113,11 @@ def _bench_path(seconds: float, seed: int):
     return Timeline(positions, styles, np.zeros(n))
 
 
+def _path_frames(timelines) -> int:
+    """The 60 Hz frames of the timelines' rollouts together, both ends included."""
+    return sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
+
+
 def _timed(fn) -> float:
     """Seconds one call takes."""
     start = time.perf_counter()
@@ -153,7 +158,7 @@ def _bench(args) -> None:
     throughput = {}
     for wolves in (1, args.wolves):
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
-        frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
+        frames = _path_frames(timelines)
         # At 60 fps, post-processing the rolled-out motions afterwards is exactly what
         # synthesize(post_process=True) does; timing the two parts apart tells their shares.
         start = time.perf_counter()
@@ -276,7 +281,7 @@ def _bench_engine(engine, args) -> None:
     reference_call = _reference_call(engine.path)
     for wolves, workers in runs:
         timelines = [_bench_path(args.seconds, seed) for seed in range(wolves)]
-        frames = sum(int(np.ceil(t.duration * 60 - 1e-9)) + 1 for t in timelines)
+        frames = _path_frames(timelines)
         # The fastest of a few runs: on a shared machine it is the one least disturbed.
         fastest = None
         for _ in range(ENGINE_RUNS):
