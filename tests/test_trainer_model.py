@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
-from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,  # noqa: E402
+from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, FPS, CONTACT_VELOCITY_INPUTS,  # noqa: E402
                                          INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
                                          STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
                                          output_quantities)
@@ -22,16 +22,17 @@ from blender_addon.core.mann_model import (MannWeights, random_mann_weights, sta
 from blender_addon.core.onnx_format import read_model, write_model  # noqa: E402
 from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
 from trainer import export as export_module  # noqa: E402
-from trainer.dataset import Dataset, DatasetError  # noqa: E402
+from trainer.dataset import Dataset, DatasetError, clip_features  # noqa: E402
 from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError,  # noqa: E402
                             TrainConfig, load_config, replace_settings)
 from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
 from trainer.motion_metrics import PLANTED_SPEED  # noqa: E402
-from trainer.train import (STANCE_POSITION_UNIT, carry_matrix, fed_back_input, load_checkpoint,  # noqa: E402
-                           model_from_checkpoint, normalisation, rollout_starts, stance_error, stance_targets,
-                           train)
+from trainer.train import (STANCE_POSITION_UNIT, arrival_motion, carry_matrix, fed_back_input,  # noqa: E402
+                           load_checkpoint, model_from_checkpoint, normalisation, rollout_starts, slide_error,
+                           stance_error, stance_targets, train)
+from test_dataset import walking_in_a_circle  # noqa: E402
 
 GROUPS = 6
 
@@ -626,13 +627,46 @@ def test_the_stance_loss_holds_standing_paws_still_where_the_data_has_them():
     assert stance_error(torch.from_numpy(aside), standing, position).item() == pytest.approx(3 / 5, rel=1e-5)
 
 
-def test_training_with_the_stance_loss(tmp_path):
+def test_the_slide_loss_is_the_standing_paws_move_over_the_ground():
+    """On a clip's own features (the standing pose carried around a circle, so the paws glide with
+    the root), the slide error is the paws' world displacement per frame, squared in units of
+    PLANTED_SPEED: the root motion carries the prediction into the input's frame as the dataset
+    defines it."""
+    clip = walking_in_a_circle(frames=120, radius=2.0, speed=1.0)
+    x, y, _ = clip_features(clip)
+    motion, arrived = arrival_motion(y, np.ones(len(y), bool))
+    assert arrived.tolist() == [0] + [1] * (len(y) - 1)
+    np.testing.assert_array_equal(motion[1:], y[:-1, OUTPUT.root])
+    standing = np.ones((len(y), len(CONTACT_SITES)), np.float32) * arrived[:, None]
+    sites = [BONE_INDEX[s] for s in CONTACT_SITES]
+    world_step = np.diff(clip.positions[2:, sites][:, :, [0, 2]], axis=0)  # rows 1 ..: frame r + 1 -> r + 2
+    expected = np.square(world_step * FPS / PLANTED_SPEED).sum(axis=-1).sum() / standing.size
+    tensors = [torch.from_numpy(np.asarray(a, np.float32)) for a in (x, y, standing, motion)]
+    assert slide_error(*tensors).item() == pytest.approx(expected, rel=1e-3)
+    assert expected > 1  # the paws glide at about the walking speed
+    # Paws that stand still in the world cost nothing, at any height; a paw the data has
+    # moving costs nothing either.
+    still = y.copy()
+    for column, site in zip(OUTPUT.bones.start + BONE_WIDTH * np.array(sites), sites):
+        before = x[:, INPUT.bones.start + BONE_WIDTH * site + np.arange(3)]
+        angle = motion[:, 1] / FPS
+        rel = before[:, [0, 2]] - motion[:, [0, 2]] / FPS
+        still[:, column] = rel[:, 0] * np.cos(angle) - rel[:, 1] * np.sin(angle)
+        still[:, column + 2] = rel[:, 0] * np.sin(angle) + rel[:, 1] * np.cos(angle)
+        still[:, column + 1] += 0.3
+    assert slide_error(tensors[0], torch.from_numpy(still), *tensors[2:]).item() == pytest.approx(0.0, abs=1e-6)
+    assert slide_error(tensors[0], tensors[1], torch.zeros_like(tensors[2]), tensors[3]).item() == 0.0
+
+
+def test_training_with_the_stance_and_slide_losses(tmp_path):
     dataset = write_sequence_dataset(tmp_path / "seq.npz")
     runs = {}
-    for weight in (0.0, 1.0):
-        train(tiny_config(carry_forward=1.0, rollout_steps=4, epochs=2, stance_loss=weight), dataset,
-              tmp_path / f"run{weight}", resume=False)
-        runs[weight] = load_checkpoint(tmp_path / f"run{weight}" / "last.pt")
-    assert math.isfinite(runs[1.0]["train_loss"]) and runs[1.0]["train_loss"] != runs[0.0]["train_loss"]
-    with pytest.raises(ConfigError):
-        tiny_config(stance_loss=-1.0).validate()
+    for name, losses in {"none": {}, "stance": {"stance_loss": 1.0}, "slide": {"slide_loss": 1.0}}.items():
+        train(tiny_config(carry_forward=1.0, rollout_steps=4, epochs=2, **losses), dataset, tmp_path / name,
+              resume=False)
+        runs[name] = load_checkpoint(tmp_path / name / "last.pt")["train_loss"]
+    assert all(math.isfinite(loss) for loss in runs.values()) and len(set(runs.values())) == 3
+    for bad in ({"stance_loss": -1.0}, {"slide_loss": -0.5}):
+        with pytest.raises(ConfigError) as error:
+            tiny_config(**bad).validate()
+        assert one_sentence(error.value)

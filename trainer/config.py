@@ -77,6 +77,9 @@ class TrainConfig:
     # Weight of the stance loss (train.stance_error) at every rollout step: paws the data has
     # standing must stand still at their height in the prediction too. 0: none.
     stance_loss: float = 0.0
+    # Weight of the slide loss (train.slide_error) at every rollout step: a paw the data has
+    # standing must not move over the ground from the input's pose to the predicted one. 0: none.
+    slide_loss: float = 0.0
     # Start from this checkpoint's weights (fine-tuning; a fresh optimiser and schedule). It must
     # have been trained on the same dataset and split; its skip may differ. Empty: MANN's init.
     init_from: str = ""
@@ -128,6 +131,7 @@ class TrainConfig:
              f"rollout_steps must be between 1 and batch_size ({self.batch_size}), not {self.rollout_steps}.")
         need(self.style_balance >= 0, f"style_balance must not be negative, not {self.style_balance}.")
         need(self.stance_loss >= 0, f"stance_loss must not be negative, not {self.stance_loss}.")
+        need(self.slide_loss >= 0, f"slide_loss must not be negative, not {self.slide_loss}.")
         need(self.epochs >= 1, f"epochs must be at least 1, not {self.epochs}.")
         need(self.batch_size >= 1, f"batch_size must be at least 1, not {self.batch_size}.")
         need(self.learning_rate > 0, f"learning_rate must be positive, not {self.learning_rate}.")

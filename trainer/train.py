@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from blender_addon.core.errors import MannError
-from blender_addon.core.features import (BONE_WIDTH, INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
+from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
 from blender_addon.core.mann_model import read_mann_weights
@@ -287,7 +287,9 @@ def _model_file_state(path: str) -> dict:
 # (motion_metrics.PLANTED_SPEED, PLANTED_HEIGHT): 1.2-1.5x the paws the 2.5 cm contact labels have
 # down (they miss resting paws: half the standing paw sites are above 2.2 cm).
 STANCE_POSITION_UNIT = 0.02  # m: the stance loss's unit of position error
-_PAW_COLUMNS = OUTPUT.bones.start + BONE_WIDTH * torch.as_tensor([BONE_NAMES.index(s) for s in CONTACT_SITES])
+_PAW_OFFSETS = BONE_WIDTH * torch.as_tensor([BONE_NAMES.index(s) for s in CONTACT_SITES])
+_PAW_COLUMNS = OUTPUT.bones.start + _PAW_OFFSETS
+_PAW_INPUT_COLUMNS = INPUT.bones.start + _PAW_OFFSETS
 
 
 def stance_targets(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -308,6 +310,33 @@ def stance_error(raw: torch.Tensor, standing: torch.Tensor, position: torch.Tens
     error = (((paws[..., :3] - position) / STANCE_POSITION_UNIT).square().sum(dim=-1)
              + (paws[..., 9].square() + paws[..., 11].square()) / PLANTED_SPEED ** 2)
     return (error * standing).mean()
+
+
+def arrival_motion(Y: np.ndarray, continues: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) float32 the root motion (dx m/s, dyaw rad/s, dz m/s) from each row's input frame's
+    root to its output frame's root (the previous row's root output), and (N,) float32 1 where the
+    previous row is that frame (`continues`), else 0 (the motion then 0)."""
+    motion = np.zeros((len(Y), 3), np.float32)
+    valid = np.zeros(len(Y), np.float32)
+    valid[1:] = continues[:-1]
+    motion[1:] = Y[:-1, OUTPUT.root] * valid[1:, None]
+    return motion, valid
+
+
+def slide_error(x_raw: torch.Tensor, raw: torch.Tensor, standing: torch.Tensor, motion: torch.Tensor) -> torch.Tensor:
+    """Mean over paws and rows of the standing paws' squared move over the ground from the raw
+    input's pose (the input frame, relative to the root before it) to the raw prediction (the
+    next frame, relative to the input frame's root), carried into one frame by the data's root
+    motion `motion` (`arrival_motion`), in units of PLANTED_SPEED per frame: what the quality
+    report measures as sliding. (The stance loss's unit, 2 cm, lets a paw wander a centimetre a
+    frame, 0.6 m/s; its speed term trains the velocity output, not the positions' steps.)"""
+    before = x_raw[:, _PAW_INPUT_COLUMNS[:, None] + torch.arange(3, device=raw.device)]
+    after = raw[:, _PAW_COLUMNS[:, None] + torch.arange(3, device=raw.device)]
+    angle = motion[:, 1:2] / FPS
+    cos, sin = torch.cos(angle), torch.sin(angle)
+    dx = after[..., 0] * cos + after[..., 2] * sin + motion[:, 0:1] / FPS - before[..., 0]
+    dz = after[..., 2] * cos - after[..., 0] * sin + motion[:, 2:3] / FPS - before[..., 2]
+    return ((dx.square() + dz.square()) * standing).mean() * (FPS / PLANTED_SPEED) ** 2
 
 
 def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor,
@@ -414,8 +443,12 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
 
-    if config.stance_loss:
+    if config.stance_loss or config.slide_loss:
         standing, stance_position = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
+    if config.slide_loss:
+        motion, arrived = arrival_motion(data.Y, data.continues())
+        slide_standing = standing * torch.from_numpy(arrived[train_rows, None]).to(device)
+        arrival = torch.from_numpy(motion[train_rows]).to(device)
     carry = carry_matrix(config)
     contact_carry = contact_carry_matrix() * bool(carry.any())
     # What the network learns: the change from the carried-forward input.
@@ -498,10 +531,14 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                     x = fed_back_input(model, x_train[rows], x, prediction, raw)
                     prediction = net(x)
                     loss = loss + scaled_mse(prediction, moved_target(rows, x), train_loss_scale)
-                raw = None  # the raw output, computed once a step where the stance loss needs it
+                raw = None  # the raw output, computed once a step where the stance or slide loss needs it
+                if config.stance_loss or config.slide_loss:
+                    x_raw = x * model.x_std + model.x_mean
+                    raw = model.raw_output(x_raw, prediction)
                 if config.stance_loss:
-                    raw = model.raw_output(x * model.x_std + model.x_mean, prediction)
                     loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_position[rows])
+                if config.slide_loss:
+                    loss = loss + config.slide_loss * slide_error(x_raw, raw, slide_standing[rows], arrival[rows])
             loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
