@@ -629,9 +629,9 @@ def test_the_stance_loss_holds_standing_paws_still_where_the_data_has_them():
 
 def test_the_slide_loss_is_the_standing_paws_move_over_the_ground():
     """On a clip's own features (the standing pose carried around a circle, so the paws glide with
-    the root), the slide error is the paws' world displacement per frame, squared in units of
-    PLANTED_SPEED: the root motion carries the prediction into the input's frame as the dataset
-    defines it."""
+    the root), the slide error is the paws' world displacement per frame and their velocity's
+    ground speed, squared in units of PLANTED_SPEED: the root motion carries the prediction into
+    the input's frame as the dataset defines it."""
     clip = walking_in_a_circle(frames=120, radius=2.0, speed=1.0)
     x, y, _ = clip_features(clip)
     motion, arrived = arrival_motion(y, np.ones(len(y), bool))
@@ -639,21 +639,24 @@ def test_the_slide_loss_is_the_standing_paws_move_over_the_ground():
     np.testing.assert_array_equal(motion[1:], y[:-1, OUTPUT.root])
     standing = np.ones((len(y), len(CONTACT_SITES)), np.float32) * arrived[:, None]
     sites = [BONE_INDEX[s] for s in CONTACT_SITES]
+    columns = OUTPUT.bones.start + BONE_WIDTH * np.array(sites)
     world_step = np.diff(clip.positions[2:, sites][:, :, [0, 2]], axis=0)  # rows 1 ..: frame r + 1 -> r + 2
-    expected = np.square(world_step * FPS / PLANTED_SPEED).sum(axis=-1).sum() / standing.size
+    moved = np.square(world_step * FPS / PLANTED_SPEED).sum(axis=-1).sum() / standing.size
+    velocity = np.square(y[1:, columns[:, None] + [9, 11]] / PLANTED_SPEED).sum(axis=-1).sum() / standing.size
     tensors = [torch.from_numpy(np.asarray(a, np.float32)) for a in (x, y, standing, motion)]
-    assert slide_error(*tensors).item() == pytest.approx(expected, rel=1e-3)
-    assert expected > 1  # the paws glide at about the walking speed
-    # Paws that stand still in the world cost nothing, at any height; a paw the data has
-    # moving costs nothing either.
+    assert slide_error(*tensors).item() == pytest.approx(moved + velocity, rel=1e-3)
+    assert moved > 1 and velocity == pytest.approx(moved, rel=0.05)  # the paws glide at about the walking speed
+    # Paws that stand still in the world and say so cost nothing, at any height; a paw the data
+    # has moving costs nothing either.
     still = y.copy()
-    for column, site in zip(OUTPUT.bones.start + BONE_WIDTH * np.array(sites), sites):
+    for column, site in zip(columns, sites):
         before = x[:, INPUT.bones.start + BONE_WIDTH * site + np.arange(3)]
         angle = motion[:, 1] / FPS
         rel = before[:, [0, 2]] - motion[:, [0, 2]] / FPS
         still[:, column] = rel[:, 0] * np.cos(angle) - rel[:, 1] * np.sin(angle)
         still[:, column + 2] = rel[:, 0] * np.sin(angle) + rel[:, 1] * np.cos(angle)
         still[:, column + 1] += 0.3
+        still[:, column + 9:column + 12] = 0.0
     assert slide_error(tensors[0], torch.from_numpy(still), *tensors[2:]).item() == pytest.approx(0.0, abs=1e-6)
     assert slide_error(tensors[0], tensors[1], torch.zeros_like(tensors[2]), tensors[3]).item() == 0.0
 

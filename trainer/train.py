@@ -326,17 +326,19 @@ def arrival_motion(Y: np.ndarray, continues: np.ndarray) -> tuple[np.ndarray, np
 def slide_error(x_raw: torch.Tensor, raw: torch.Tensor, standing: torch.Tensor, motion: torch.Tensor) -> torch.Tensor:
     """Mean over paws and rows of the standing paws' squared move over the ground from the raw
     input's pose (the input frame, relative to the root before it) to the raw prediction (the
-    next frame, relative to the input frame's root), carried into one frame by the data's root
-    motion `motion` (`arrival_motion`), in units of PLANTED_SPEED per frame: what the quality
-    report measures as sliding. (The stance loss's unit, 2 cm, lets a paw wander a centimetre a
-    frame, 0.6 m/s; its speed term trains the velocity output, not the positions' steps.)"""
+    next frame, relative to the input frame's root), carried into one frame by the root motion
+    between those roots (`motion`, dx m/s, dyaw rad/s, dz m/s), plus their predicted velocity's
+    ground speed, both in units of PLANTED_SPEED: what the quality report counts as sliding, as
+    the run-time pose step moves a bone (half the prediction, half the last position plus the
+    velocity). (The stance loss's unit, 2 cm, lets a paw wander a centimetre a frame, 0.6 m/s.)"""
     before = x_raw[:, _PAW_INPUT_COLUMNS[:, None] + torch.arange(3, device=raw.device)]
-    after = raw[:, _PAW_COLUMNS[:, None] + torch.arange(3, device=raw.device)]
+    paws = raw[:, _PAW_COLUMNS[:, None] + torch.arange(BONE_WIDTH, device=raw.device)]
     angle = motion[:, 1:2] / FPS
     cos, sin = torch.cos(angle), torch.sin(angle)
-    dx = after[..., 0] * cos + after[..., 2] * sin + motion[:, 0:1] / FPS - before[..., 0]
-    dz = after[..., 2] * cos - after[..., 0] * sin + motion[:, 2:3] / FPS - before[..., 2]
-    return ((dx.square() + dz.square()) * standing).mean() * (FPS / PLANTED_SPEED) ** 2
+    dx = paws[..., 0] * cos + paws[..., 2] * sin + motion[:, 0:1] / FPS - before[..., 0]
+    dz = paws[..., 2] * cos - paws[..., 0] * sin + motion[:, 2:3] / FPS - before[..., 2]
+    error = (dx.square() + dz.square()) * FPS ** 2 + paws[..., 9].square() + paws[..., 11].square()
+    return (error * standing).mean() / PLANTED_SPEED ** 2
 
 
 def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor,
@@ -526,6 +528,9 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             target = moved_target(rows, x) if config.input_noise > 0 else y_train[rows]
             loss = scaled_mse(prediction, target, train_loss_scale)
             for step in range(config.rollout_steps):
+                # The root motion from the input's root to the prediction's: the data's at the first
+                # step, then the one the network predicted a step before, which moves the root at run time.
+                motion = (arrival[rows] if not step else raw[:, OUTPUT.root]) if config.slide_loss else None
                 if step:
                     rows = rows + 1
                     x = fed_back_input(model, x_train[rows], x, prediction, raw)
@@ -538,7 +543,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 if config.stance_loss:
                     loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_position[rows])
                 if config.slide_loss:
-                    loss = loss + config.slide_loss * slide_error(x_raw, raw, slide_standing[rows], arrival[rows])
+                    loss = loss + config.slide_loss * slide_error(x_raw, raw, slide_standing[rows], motion)
             loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
