@@ -664,12 +664,13 @@ def test_the_slide_loss_is_the_standing_paws_move_over_the_ground():
 def test_training_with_the_stance_and_slide_losses(tmp_path):
     dataset = write_sequence_dataset(tmp_path / "seq.npz")
     runs = {}
-    for name, losses in {"none": {}, "stance": {"stance_loss": 1.0}, "slide": {"slide_loss": 1.0}}.items():
+    for name, losses in {"none": {}, "stance": {"stance_loss": 1.0}, "slide": {"slide_loss": 1.0},
+                         "contact": {"slide_loss": 1.0, "slide_paws": "contact"}}.items():
         train(tiny_config(carry_forward=1.0, rollout_steps=4, epochs=2, **losses), dataset, tmp_path / name,
               resume=False)
         runs[name] = load_checkpoint(tmp_path / name / "last.pt")["train_loss"]
-    assert all(math.isfinite(loss) for loss in runs.values()) and len(set(runs.values())) == 3
-    for bad in ({"stance_loss": -1.0}, {"slide_loss": -0.5}):
+    assert all(math.isfinite(loss) for loss in runs.values()) and len(set(runs.values())) == 4
+    for bad in ({"stance_loss": -1.0}, {"slide_loss": -0.5}, {"slide_paws": "model"}):
         with pytest.raises(ConfigError) as error:
             tiny_config(**bad).validate()
         assert one_sentence(error.value)

@@ -23,6 +23,7 @@ from blender_addon.core.mann_model import GATING_HIDDEN
 
 # A column this flat (constant up to float noise) is normalised with std 1, in training and evaluation.
 MIN_STD = 1e-6
+SLIDE_PAWS = ("data", "contact")  # TrainConfig.slide_paws
 
 
 class ConfigError(MannError, ValueError):
@@ -80,6 +81,9 @@ class TrainConfig:
     # Weight of the slide loss (train.slide_error) at every rollout step: a paw the data has
     # standing must not move over the ground from the input's pose to the predicted one. 0: none.
     slide_loss: float = 0.0
+    # Which paws the slide loss holds: "data" (those the data has standing) or "contact" (those
+    # the network's own contact output says are down, weighted by it, so it holds its own footfalls).
+    slide_paws: str = "data"
     # Start from this checkpoint's weights (fine-tuning; a fresh optimiser and schedule). It must
     # have been trained on the same dataset and split; its skip may differ. Empty: MANN's init.
     init_from: str = ""
@@ -132,6 +136,8 @@ class TrainConfig:
         need(self.style_balance >= 0, f"style_balance must not be negative, not {self.style_balance}.")
         need(self.stance_loss >= 0, f"stance_loss must not be negative, not {self.stance_loss}.")
         need(self.slide_loss >= 0, f"slide_loss must not be negative, not {self.slide_loss}.")
+        need(self.slide_paws in SLIDE_PAWS,
+             f"slide_paws must be one of {', '.join(SLIDE_PAWS)}, not '{self.slide_paws}'.")
         need(self.epochs >= 1, f"epochs must be at least 1, not {self.epochs}.")
         need(self.batch_size >= 1, f"batch_size must be at least 1, not {self.batch_size}.")
         need(self.learning_rate > 0, f"learning_rate must be positive, not {self.learning_rate}.")

@@ -449,7 +449,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         standing, stance_position = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
     if config.slide_loss:
         motion, arrived = arrival_motion(data.Y, data.continues())
-        slide_standing = standing * torch.from_numpy(arrived[train_rows, None]).to(device)
+        slide_valid = torch.from_numpy(arrived[train_rows, None]).to(device)
+        slide_standing = standing * slide_valid
         arrival = torch.from_numpy(motion[train_rows]).to(device)
     carry = carry_matrix(config)
     contact_carry = contact_carry_matrix() * bool(carry.any())
@@ -543,7 +544,10 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 if config.stance_loss:
                     loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_position[rows])
                 if config.slide_loss:
-                    loss = loss + config.slide_loss * slide_error(x_raw, raw, slide_standing[rows], motion)
+                    # The network's own contacts are detached: saying "up" must not be a way out.
+                    held = (slide_standing[rows] if config.slide_paws == "data" else
+                            raw[:, OUTPUT.contacts].detach().clamp(0.0, 1.0) * slide_valid[rows])
+                    loss = loss + config.slide_loss * slide_error(x_raw, raw, held, motion)
             loss = loss / config.rollout_steps
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
