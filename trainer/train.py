@@ -530,8 +530,9 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             loss = scaled_mse(prediction, target, train_loss_scale)
             for step in range(config.rollout_steps):
                 # The root motion from the input's root to the prediction's: the data's at the first
-                # step, then the one the network predicted a step before, which moves the root at run time.
-                motion = (arrival[rows] if not step else raw[:, OUTPUT.root]) if config.slide_loss else None
+                # step, then the one the network predicted a step before, which moves the root at run
+                # time. Detached: trained through it, the root followed the paws off the paths.
+                motion = (arrival[rows] if not step else raw[:, OUTPUT.root].detach()) if config.slide_loss else None
                 if step:
                     rows = rows + 1
                     x = fed_back_input(model, x_train[rows], x, prediction, raw)
