@@ -22,16 +22,18 @@ from blender_addon.core.mann_model import (MannWeights, random_mann_weights, sta
 from blender_addon.core.onnx_format import read_model, write_model  # noqa: E402
 from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
 from trainer import export as export_module  # noqa: E402
-from trainer.dataset import Dataset, DatasetError, clip_features  # noqa: E402
+from trainer.dataset import Dataset, DatasetError, clip_features, rollout_starts  # noqa: E402
 from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError,  # noqa: E402
                             TrainConfig, load_config, replace_settings)
-from trainer.evaluate import baseline_prediction, evaluate  # noqa: E402
+from trainer.bvh import read_bvh  # noqa: E402
+from trainer.evaluate import ROLLOUT_EVERY, baseline_prediction, evaluate, rollout_footfalls  # noqa: E402
+from trainer.quality import mocap_directory  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
 from trainer.motion_metrics import PLANTED_SPEED  # noqa: E402
 from trainer.train import (STANCE_POSITION_UNIT, arrival_motion, carry_matrix, fed_back_input,  # noqa: E402
-                           load_checkpoint, model_from_checkpoint, normalisation, rollout_starts, slide_error,
-                           stance_error, stance_targets, train)
+                           load_checkpoint, model_from_checkpoint, normalisation, slide_error, stance_error,
+                           stance_targets, train)
 from test_dataset import walking_in_a_circle  # noqa: E402
 
 GROUPS = 6
@@ -674,3 +676,31 @@ def test_training_with_the_stance_and_slide_losses(tmp_path):
         with pytest.raises(ConfigError) as error:
             tiny_config(**bad).validate()
         assert one_sentence(error.value)
+
+
+def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas():
+    """A "model" that outputs a real clip's own next frames, fed back as rollout_footfalls feeds a
+    model, plants each paw as often as the data has it standing: the rollout carries its pose and
+    root motion into one frame as the dataset defines them."""
+    path = mocap_directory() / "D1_004_KAN01_001.bvh"
+    if not path.is_file():
+        pytest.skip(f"the MANN dog mocap is not at {path.parent}")
+    x, y, _ = clip_features(read_bvh(path))
+    continues = np.arange(len(y)) < len(y) - 1
+    steps = 30
+    starts = rollout_starts(continues, steps)[::ROLLOUT_EVERY]
+    calls = iter(range(steps))
+
+    def clip_itself(inputs):
+        step = next(calls)
+        np.testing.assert_allclose(inputs, x[starts + step], atol=1e-5)  # its fed-back pose is the clip's
+        return y[starts + step]
+    feet = rollout_footfalls(clip_itself, x, y, continues, steps)
+    assert feet["steps"] == steps and feet["rollouts"] == len(starts)
+    busiest = int(np.argmax(feet["frames"]))
+    model, data = (np.array(feet[key][busiest], dtype=float) for key in ("model", "data"))
+    assert feet["frames"][busiest] >= 200 and data.min() > 0.05, (feet["frames"], data)
+    np.testing.assert_allclose(model, data, atol=0.03)
+    with pytest.raises(DatasetError) as error:
+        rollout_footfalls(clip_itself, x, y, continues, len(y) + 1)
+    assert one_sentence(error.value)

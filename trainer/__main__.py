@@ -16,7 +16,7 @@ from pathlib import Path
 if sys.argv[1:2] == ["quality"]:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from blender_addon.core.engine import BACKENDS, WEIGHTS  # noqa: E402
+from blender_addon.core.engine import BACKENDS, WEIGHTS, load_engine  # noqa: E402
 from blender_addon.core.errors import run_command  # noqa: E402
 from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
 
@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--labels", default="data/labels", help="folder of per-clip label files")
     ev.add_argument("--synthetic", action="store_true",
                     help="also score the IK styles (sneak, eat, hydrate) and mirror images, as in training")
+    ev.add_argument("--rollout-steps", type=int, default=0, metavar="N",
+                    help="also count the paws the model plants in rollouts of N frames from the clips' own "
+                         "inputs, against the clips' (e.g. 120; default: none)")
 
     qual = sub.add_parser("quality", help="run the motion-quality suite against DESIGN.md's targets and write a "
                                           "report with plots (needs matplotlib)")
@@ -134,14 +137,25 @@ def _export(args, extra) -> None:
 def _evaluate(args, extra) -> None:
     from .bvh import list_bvh
     from .dataset import build_dataset
-    from .evaluate import evaluate
+    from .evaluate import evaluate, rollout_footfalls
     data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=args.synthetic,
                          ik_styles=args.synthetic, progress=False)
     scores = evaluate(args.model, data.X, data.Y, data.styles)
+    if args.rollout_steps:
+        engine = load_engine(args.model)
+        scores["rollout_footfalls"] = rollout_footfalls(engine.run, data.X, data.Y, data.continues(),
+                                                        args.rollout_steps)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(scores, indent=2))
     o = scores["overall"]
     print(f"{o['frames']} frames: model nMSE {o['model_nmse']:.4f}, baseline {o['baseline_nmse']:.4f} -> {args.json}")
+    if args.rollout_steps:
+        feet = scores["rollout_footfalls"]
+        for lo, hi, frames, ratio in zip(feet["speed_bins"], feet["speed_bins"][1:] + [None], feet["frames"],
+                                         feet["ratio"]):
+            shown = " / ".join("-" if r is None else f"{r:.2f}" for r in ratio)
+            print(f"rollouts of {feet['steps']} frames, root {lo:g}{f'-{hi:g}' if hi else '+'} m/s ({frames} "
+                  f"frames): the model plants each paw {shown} times as often as the clips")
 
 
 def _quality(args, extra) -> None:

@@ -123,6 +123,14 @@ def _reflect_pad(values: np.ndarray, point: bool) -> np.ndarray:
     return np.concatenate([before, values, after])
 
 
+def rollout_starts(continues: np.ndarray, steps: int) -> np.ndarray:
+    """Rows i where rows i .. i + steps - 1 are consecutive frames (continues[i]: row i + 1
+    is the frame after row i)."""
+    runs = np.concatenate([[0], np.cumsum(continues[:len(continues) - 1], dtype=np.int64)])
+    first = np.arange(max(len(continues) - steps + 1, 0))
+    return first[runs[first + steps - 1] - runs[first] == steps - 1]
+
+
 def _speed(root: np.ndarray) -> np.ndarray:
     """Ground path length over the next second (the authored timeline's definition);
     near the end, the average speed of what is left, scaled to one second."""

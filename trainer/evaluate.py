@@ -1,4 +1,5 @@
-"""One-step error of a model file next to a no-learning baseline (no torch needed).
+"""One-step error of a model file next to a no-learning baseline, and its footfalls in rollouts
+from the data's own trajectory (no torch needed).
 
 NMSE = mean over frames and the 367 outputs of ((prediction - Y) / s)^2, where s
 is the per-column population std of Y over the *evaluated* frames, floored at a
@@ -20,13 +21,16 @@ import os
 import numpy as np
 
 from blender_addon.core.engine import load_engine
-from blender_addon.core.features import (INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
+from blender_addon.core.features import (FPS, INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
 from .config import MIN_STD
-from .dataset import DatasetError
+from .dataset import DatasetError, rollout_starts
+from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, stance_targets
+from .motion_metrics import PLANTED_HEIGHT, PLANTED_SPEED, planted_by_speed
 
 FLOOR_SHARE = 0.1  # of the pooled std of an output's quantity: no column weighs over 100x its kind
+ROLLOUT_EVERY = 7  # frames between the starts of two rollouts of `rollout_footfalls`
 
 
 def baseline_prediction(X: np.ndarray) -> np.ndarray:
@@ -90,3 +94,46 @@ def evaluate(model_path: str | os.PathLike, X: np.ndarray, Y: np.ndarray, styles
                              for part, cols in (("trajectory", OUTPUT.traj), ("bones", OUTPUT.bones),
                                                 ("root", OUTPUT.root), ("contacts", OUTPUT.contacts))}}
     return report
+
+
+def _numbers(values: np.ndarray) -> list:
+    return [[None if not np.isfinite(v) else round(float(v), 4) for v in row] for row in values]
+
+
+def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, steps: int) -> dict:
+    """How often the paws of a model (`run`: raw inputs (N, 516) to raw outputs, an engine's `run`) stand in rollouts of `steps` frames from the data's own inputs
+    (one starting every ROLLOUT_EVERY frames): as in rollout training, each step's input is the
+    data's trajectory with the pose the model output a step before, and the root moves by the root
+    motion it output. A paw stands as the quality report counts it (slower than PLANTED_SPEED over
+    the ground, lower than PLANTED_HEIGHT), scored over each rollout's second half and binned by
+    the data's root speed (motion_metrics.SPEED_BINS), next to the data's standing paws of the same
+    rows. Without the run time's authored trajectory, pose smoothing and path correction, it shows
+    whether the network keeps its footfalls once its own poses feed back."""
+    X, Y = np.asarray(X, np.float32), np.asarray(Y, np.float32)
+    starts = rollout_starts(np.asarray(continues, bool), steps)[::ROLLOUT_EVERY]
+    if steps < 2 or len(starts) == 0:
+        raise DatasetError(f"The clips have no {steps} consecutive frames for rollouts of {steps} frames "
+                           "(at least 2).")
+    data_standing = stance_targets(Y)[0] > 0
+    motion = arrival_motion(Y, continues)[0][starts]  # the data's, into the first step's frame
+    x, kept = X[starts], []
+    for step in range(steps):
+        rows = starts + step
+        if step:
+            x = X[rows].copy()
+            x[:, INPUT.bones] = y[:, OUTPUT.bones]
+            motion = y[:, OUTPUT.root]
+        y = run(x)
+        if step >= steps // 2:
+            before = x[:, PAW_INPUT_COLUMNS[:, None] + np.arange(3)]
+            after = y[:, PAW_OUTPUT_COLUMNS[:, None] + np.arange(3)]
+            angle = motion[:, 1:2] / FPS
+            dx, dz = ground_step(before, after, motion, np.cos(angle), np.sin(angle))
+            kept.append(((np.hypot(dx, dz) * FPS < PLANTED_SPEED) & (after[..., 1] < PLANTED_HEIGHT), rows))
+    planted = np.concatenate([p for p, _ in kept])
+    rows = np.concatenate([r for _, r in kept])
+    speed = np.hypot(Y[rows, OUTPUT.root.start], Y[rows, OUTPUT.root.start + 2])
+    model, data = planted_by_speed(planted, speed), planted_by_speed(data_standing[rows], speed)
+    return {"steps": steps, "rollouts": len(starts), "speed_bins": [float(e) for e in model.edges[:-1]],
+            "frames": model.counts.tolist(), "model": _numbers(model.share), "data": _numbers(data.share),
+            "ratio": _numbers(model.ratio(data))}

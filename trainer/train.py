@@ -35,11 +35,11 @@ from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
 from blender_addon.core.mann_model import read_mann_weights
-from blender_addon.core.skeleton import BONE_NAMES, CONTACT_SITES
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
-from .dataset import Dataset, DatasetError
+from .dataset import Dataset, DatasetError, rollout_starts
+from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, stance_targets
 from .model import MANN, from_mann_weights
-from .motion_metrics import PLANTED_HEIGHT, PLANTED_SPEED
+from .motion_metrics import PLANTED_SPEED
 
 CHECKPOINT_FORMAT = "mann-trainer-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -222,14 +222,6 @@ def plot_losses(out: Path, metrics: list[dict]) -> None:
 
 # --------------------------------------------------------------------------- rollouts
 
-def rollout_starts(continues: np.ndarray, steps: int) -> np.ndarray:
-    """Rows i where rows i .. i + steps - 1 are consecutive frames (continues[i]: row i + 1
-    is the frame after row i)."""
-    runs = np.concatenate([[0], np.cumsum(continues[:len(continues) - 1], dtype=np.int64)])
-    first = np.arange(max(len(continues) - steps + 1, 0))
-    return first[runs[first + steps - 1] - runs[first] == steps - 1]
-
-
 def style_weights(styles: np.ndarray, balance: float) -> np.ndarray:
     """(N,) float64 drawing weights of rows with these (N, 9) style weights: each row's
     (argmax) style's share of the rows to the power -balance."""
@@ -283,21 +275,9 @@ def _model_file_state(path: str) -> dict:
         raise CheckpointError(f"Cannot start from the model file '{path}' ({reason}).") from None
 
 
-# A paw of the data stands (for the stance loss) as the quality report counts it planted
-# (motion_metrics.PLANTED_SPEED, PLANTED_HEIGHT): 1.2-1.5x the paws the 2.5 cm contact labels have
-# down (they miss resting paws: half the standing paw sites are above 2.2 cm).
 STANCE_POSITION_UNIT = 0.02  # m: the stance loss's unit of position error
-_PAW_OFFSETS = BONE_WIDTH * torch.as_tensor([BONE_NAMES.index(s) for s in CONTACT_SITES])
-_PAW_COLUMNS = OUTPUT.bones.start + _PAW_OFFSETS
-_PAW_INPUT_COLUMNS = INPUT.bones.start + _PAW_OFFSETS
-
-
-def stance_targets(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 4) float32 1 where a paw of the raw outputs Y stands (`PLANTED_SPEED`, `PLANTED_HEIGHT`),
-    and (N, 4, 3) its position there (in the root frame, as the output has it)."""
-    paws = Y[:, _PAW_COLUMNS.numpy()[:, None] + np.arange(BONE_WIDTH)]  # (N, 4, 12): pos, fwd, up, vel
-    standing = (np.hypot(paws[..., 9], paws[..., 11]) < PLANTED_SPEED) & (paws[..., 1] < PLANTED_HEIGHT)
-    return standing.astype(np.float32), np.ascontiguousarray(paws[..., :3], dtype=np.float32)
+_PAW_COLUMNS = torch.as_tensor(PAW_OUTPUT_COLUMNS)
+_PAW_INPUT_COLUMNS = torch.as_tensor(PAW_INPUT_COLUMNS)
 
 
 def stance_error(raw: torch.Tensor, standing: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
@@ -312,17 +292,6 @@ def stance_error(raw: torch.Tensor, standing: torch.Tensor, position: torch.Tens
     return (error * standing).mean()
 
 
-def arrival_motion(Y: np.ndarray, continues: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) float32 the root motion (dx m/s, dyaw rad/s, dz m/s) from each row's input frame's
-    root to its output frame's root (the previous row's root output), and (N,) float32 1 where the
-    previous row is that frame (`continues`), else 0 (the motion then 0)."""
-    motion = np.zeros((len(Y), 3), np.float32)
-    valid = np.zeros(len(Y), np.float32)
-    valid[1:] = continues[:-1]
-    motion[1:] = Y[:-1, OUTPUT.root] * valid[1:, None]
-    return motion, valid
-
-
 def slide_error(x_raw: torch.Tensor, raw: torch.Tensor, standing: torch.Tensor, motion: torch.Tensor) -> torch.Tensor:
     """Mean over paws and rows of the standing paws' squared move over the ground from the raw
     input's pose (the input frame, relative to the root before it) to the raw prediction (the
@@ -334,9 +303,7 @@ def slide_error(x_raw: torch.Tensor, raw: torch.Tensor, standing: torch.Tensor, 
     before = x_raw[:, _PAW_INPUT_COLUMNS[:, None] + torch.arange(3, device=raw.device)]
     paws = raw[:, _PAW_COLUMNS[:, None] + torch.arange(BONE_WIDTH, device=raw.device)]
     angle = motion[:, 1:2] / FPS
-    cos, sin = torch.cos(angle), torch.sin(angle)
-    dx = paws[..., 0] * cos + paws[..., 2] * sin + motion[:, 0:1] / FPS - before[..., 0]
-    dz = paws[..., 2] * cos - paws[..., 0] * sin + motion[:, 2:3] / FPS - before[..., 2]
+    dx, dz = ground_step(before, paws[..., :3], motion, torch.cos(angle), torch.sin(angle))
     error = (dx.square() + dz.square()) * FPS ** 2 + paws[..., 9].square() + paws[..., 11].square()
     return (error * standing).mean() / PLANTED_SPEED ** 2
 
