@@ -26,7 +26,7 @@ from trainer.dataset import Dataset, DatasetError, clip_features, rollout_starts
 from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError,  # noqa: E402
                             TrainConfig, load_config, replace_settings)
 from trainer.bvh import read_bvh  # noqa: E402
-from trainer.evaluate import ROLLOUT_EVERY, baseline_prediction, evaluate, rollout_footfalls  # noqa: E402
+from trainer.evaluate import baseline_prediction, evaluate, rollout_footfalls  # noqa: E402
 from trainer.quality import mocap_directory  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
@@ -688,14 +688,14 @@ def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas():
     x, y, _ = clip_features(read_bvh(path))
     continues = np.arange(len(y)) < len(y) - 1
     steps = 30
-    starts = rollout_starts(continues, steps)[::ROLLOUT_EVERY]
+    starts = rollout_starts(continues, steps)[::7]
     calls = iter(range(steps))
 
     def clip_itself(inputs):
         step = next(calls)
         np.testing.assert_allclose(inputs, x[starts + step], atol=1e-5)  # its fed-back pose is the clip's
         return y[starts + step]
-    feet = rollout_footfalls(clip_itself, x, y, continues, steps)
+    feet = rollout_footfalls(clip_itself, x, y, continues, steps, every=7)
     assert feet["steps"] == steps and feet["rollouts"] == len(starts)
     busiest = int(np.argmax(feet["frames"]))
     model, data = (np.array(feet[key][busiest], dtype=float) for key in ("model", "data"))

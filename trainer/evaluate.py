@@ -30,7 +30,6 @@ from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, gr
 from .motion_metrics import PLANTED_HEIGHT, PLANTED_SPEED, planted_by_speed
 
 FLOOR_SHARE = 0.1  # of the pooled std of an output's quantity: no column weighs over 100x its kind
-ROLLOUT_EVERY = 7  # frames between the starts of two rollouts of `rollout_footfalls`
 
 
 def baseline_prediction(X: np.ndarray) -> np.ndarray:
@@ -100,17 +99,19 @@ def _numbers(values: np.ndarray) -> list:
     return [[None if not np.isfinite(v) else round(float(v), 4) for v in row] for row in values]
 
 
-def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, steps: int) -> dict:
-    """How often the paws of a model (`run`: raw inputs (N, 516) to raw outputs, an engine's `run`) stand in rollouts of `steps` frames from the data's own inputs
-    (one starting every ROLLOUT_EVERY frames): as in rollout training, each step's input is the
-    data's trajectory with the pose the model output a step before, and the root moves by the root
-    motion it output. A paw stands as the quality report counts it (slower than PLANTED_SPEED over
+def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, steps: int,
+                      every: int | None = None) -> dict:
+    """How often the paws of a model (`run`: raw inputs (N, 516) to raw outputs, as an engine's
+    `run`) stand in rollouts of `steps` frames from the data's own inputs, one starting every
+    `every` frames (by default half a rollout, so that the scored halves tile the clips): as in
+    rollout training, each step's input is the data's trajectory with the pose the model output a
+    step before, and the root moves by the root motion it output. A paw stands as the quality report counts it (slower than PLANTED_SPEED over
     the ground, lower than PLANTED_HEIGHT), scored over each rollout's second half and binned by
     the data's root speed (motion_metrics.SPEED_BINS), next to the data's standing paws of the same
     rows. Without the run time's authored trajectory, pose smoothing and path correction, it shows
     whether the network keeps its footfalls once its own poses feed back."""
     X, Y = np.asarray(X, np.float32), np.asarray(Y, np.float32)
-    starts = rollout_starts(np.asarray(continues, bool), steps)[::ROLLOUT_EVERY]
+    starts = rollout_starts(np.asarray(continues, bool), steps)[::every or max(steps // 2, 1)]
     if steps < 2 or len(starts) == 0:
         raise DatasetError(f"The clips have no {steps} consecutive frames for rollouts of {steps} frames "
                            "(at least 2).")
