@@ -105,10 +105,10 @@ def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, 
     `run`) stand in rollouts of `steps` frames from the data's own inputs, one starting every
     `every` frames (by default half a rollout, so that the scored halves tile the clips): as in
     rollout training, each step's input is the data's trajectory with the pose the model output a
-    step before, and the root moves by the root motion it output. A paw stands as the quality report counts it (slower than PLANTED_SPEED over
-    the ground, lower than PLANTED_HEIGHT), scored over each rollout's second half and binned by
-    the data's root speed (motion_metrics.SPEED_BINS), next to the data's standing paws of the same
-    rows. Without the run time's authored trajectory, pose smoothing and path correction, it shows
+    step before, and the root moves by the root motion it output. A paw stands as the quality
+    report counts it (slower than PLANTED_SPEED over the ground, lower than PLANTED_HEIGHT),
+    scored over each rollout's second half and binned by the data's root speed
+    (motion_metrics.SPEED_BINS), next to the data's standing paws of the same rows. Without the run time's authored trajectory, pose smoothing and path correction, it shows
     whether the network keeps its footfalls once its own poses feed back."""
     X, Y = np.asarray(X, np.float32), np.asarray(Y, np.float32)
     starts = rollout_starts(np.asarray(continues, bool), steps)[::every or max(steps // 2, 1)]
