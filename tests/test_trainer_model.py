@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
-from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, FPS, CONTACT_VELOCITY_INPUTS,  # noqa: E402
+from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, FPS,  # noqa: E402
                                          INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
                                          STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
                                          output_quantities)

@@ -27,7 +27,7 @@ from blender_addon.core.features import (FPS, INPUT, INPUT_DIM, NUM_STYLES, OUTP
 from .config import MIN_STD
 from .dataset import DatasetError, rollout_starts
 from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, stance_targets
-from .motion_metrics import PLANTED_HEIGHT, PLANTED_SPEED, planted_by_speed
+from .motion_metrics import PLANTED_HEIGHT, PLANTED_SPEED, json_numbers, planted_by_speed
 
 FLOOR_SHARE = 0.1  # of the pooled std of an output's quantity: no column weighs over 100x its kind
 
@@ -95,10 +95,6 @@ def evaluate(model_path: str | os.PathLike, X: np.ndarray, Y: np.ndarray, styles
     return report
 
 
-def _numbers(values: np.ndarray) -> list:
-    return [[None if not np.isfinite(v) else round(float(v), 4) for v in row] for row in values]
-
-
 def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, steps: int,
                       every: int | None = None) -> dict:
     """How often the paws of a model (`run`: raw inputs (N, 516) to raw outputs, as an engine's
@@ -108,8 +104,9 @@ def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, 
     step before, and the root moves by the root motion it output. A paw stands as the quality
     report counts it (slower than PLANTED_SPEED over the ground, lower than PLANTED_HEIGHT),
     scored over each rollout's second half and binned by the data's root speed
-    (motion_metrics.SPEED_BINS), next to the data's standing paws of the same rows. Without the run time's authored trajectory, pose smoothing and path correction, it shows
-    whether the network keeps its footfalls once its own poses feed back."""
+    (motion_metrics.SPEED_BINS), next to the data's standing paws of the same rows. Without the
+    run time's authored trajectory, pose smoothing and path correction, it shows whether the
+    network keeps its footfalls once its own poses feed back."""
     X, Y = np.asarray(X, np.float32), np.asarray(Y, np.float32)
     starts = rollout_starts(np.asarray(continues, bool), steps)[::every or max(steps // 2, 1)]
     if steps < 2 or len(starts) == 0:
@@ -136,5 +133,5 @@ def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, 
     speed = np.hypot(Y[rows, OUTPUT.root.start], Y[rows, OUTPUT.root.start + 2])
     model, data = planted_by_speed(planted, speed), planted_by_speed(data_standing[rows], speed)
     return {"steps": steps, "rollouts": len(starts), "speed_bins": [float(e) for e in model.edges[:-1]],
-            "frames": model.counts.tolist(), "model": _numbers(model.share), "data": _numbers(data.share),
-            "ratio": _numbers(model.ratio(data))}
+            "frames": model.counts.tolist(), "model": json_numbers(model.share), "data": json_numbers(data.share),
+            "ratio": json_numbers(model.ratio(data))}

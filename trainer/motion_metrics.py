@@ -326,6 +326,12 @@ def motion_planted_by_speed(motion, ground_height=None) -> PlantedShare:
                             root_speed(motion))
 
 
+def json_numbers(values: np.ndarray) -> list:
+    """An array as nested JSON lists of floats, None where it is not finite (an empty bin)."""
+    return [json_numbers(v) for v in values] if np.ndim(values) > 1 else \
+        [None if not np.isfinite(v) else float(v) for v in values]
+
+
 def merge_planted(parts: list[PlantedShare]) -> PlantedShare:
     """Frame-weighted merge of several motions' planted shares (same edges)."""
     counts = np.sum([p.counts for p in parts], axis=0)

@@ -393,12 +393,6 @@ def mocap_directory() -> Path:
     return Path(os.environ.get(MOCAP_DIR_ENV, str(DEFAULT_MOCAP_DIR)))
 
 
-def _json_numbers(values: np.ndarray) -> list:
-    """An array as nested JSON lists of floats, None where it is not finite (an empty bin)."""
-    return [_json_numbers(v) for v in values] if np.ndim(values) > 1 else \
-        [None if not np.isfinite(v) else float(v) for v in values]
-
-
 def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str | os.PathLike | None = None) -> dict | None:
     """The real mocap's foot sliding (summed over the paws, locomotion frames), jitter and sliding
     by turning speed, computed once from the BVH files and cached as a
@@ -441,10 +435,10 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
     reference = {"clips": len(files), "locomotion_frames": int(frames),
                  "foot_sliding": float(sliding_sum / max(frames, 1)), "jitter": float(jitter_sum / max(jitter_frames, 1)),
                  "turn_bins": [float(e) for e in binned.edges[:-1]],
-                 "sliding_by_turning": _json_numbers(binned.mean),
+                 "sliding_by_turning": motion_metrics.json_numbers(binned.mean),
                  "frames_by_turning": [int(c) for c in binned.counts],
                  "speed_bins": [float(e) for e in standing.edges[:-1]], "planted_frames": [int(c) for c in standing.counts],
-                 "planted_share": _json_numbers(standing.share)}
+                 "planted_share": motion_metrics.json_numbers(standing.share)}
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(reference))
     return reference
@@ -490,7 +484,7 @@ def results_json(results: Results) -> dict:
                                      "cases": list(GRID_CASES)},
             "planted_by_speed": {"speed_bins": [float(e) for e in motion_metrics.SPEED_BINS[:-1]],
                                  **{name: {"frames": p.counts.tolist(),
-                                           "share": _json_numbers(p.share)}
+                                           "share": motion_metrics.json_numbers(p.share)}
                                     for name, p in (("network", suite_planted(results, False)),
                                                     ("post_processed", suite_planted(results, True)))}},
             "mocap": results.mocap, "stability": results.stability, "seconds": results.seconds}
