@@ -14,18 +14,20 @@ torch = pytest.importorskip("torch")
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
 from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, FPS,  # noqa: E402
-                                         INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
+                                         INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
                                          STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
                                          output_quantities)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
 from blender_addon.core.onnx_format import read_model, write_model  # noqa: E402
+from blender_addon.core import rollout as core_rollout  # noqa: E402
 from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
 from trainer import export as export_module  # noqa: E402
 from trainer.dataset import Dataset, DatasetError, clip_features, rollout_starts  # noqa: E402
-from trainer.config import (PRESETS, CheckpointError, ConfigError, ExportError,  # noqa: E402
+from trainer.config import (PRESETS, ROLLOUT_FEEDBACK, CheckpointError, ConfigError, ExportError,  # noqa: E402
                             TrainConfig, load_config, replace_settings)
 from trainer.bvh import read_bvh  # noqa: E402
+from trainer.footfalls import pose_step  # noqa: E402
 from trainer.evaluate import baseline_prediction, evaluate, rollout_footfalls  # noqa: E402
 from trainer.quality import mocap_directory  # noqa: E402
 from trainer.export import export  # noqa: E402
@@ -498,6 +500,47 @@ def test_pose_feedback_of_a_perfect_prediction_is_the_next_input(tmp_path):
     assert changed.nonzero().flatten().tolist() == [INPUT.bones.start]
 
 
+def test_the_run_time_pose_step_of_a_clips_own_frames_is_its_next_frame():
+    """footfalls.pose_step puts a clip's bones where its next frame has them (the dataset's velocity
+    is the frame's move, in the frame its root motion defines), agrees with the run-time loop's
+    product (core.rollout._Smoothing) for the same move, and rollout training's fed-back input
+    with it is the clip's next input."""
+    clip = walking_in_a_circle(frames=90, radius=1.5, speed=1.2)  # turning: a wrong turn shows
+    x, y, _ = clip_features(clip)
+    motion = arrival_motion(y, np.ones(len(y), bool))[0][1:]  # row 0 has none
+    shown, nxt = (a.reshape(len(a), NUM_BONES, BONE_WIDTH) for a in (x[1:, INPUT.bones], y[1:, OUTPUT.bones]))
+    angle = motion[:, 1:2] / FPS
+
+    def stepped(turn_sign=1.0, predicted=nxt[..., :3]):
+        return np.stack(pose_step(shown[..., :3], predicted, nxt[..., 9:12], motion, np.cos(angle),
+                                  turn_sign * np.sin(angle)), -1)
+    np.testing.assert_allclose(stepped(), nxt[..., :3], atol=1e-5)
+    assert np.abs(stepped(-1.0) - nxt[..., :3]).max() > 5e-3
+    # The prediction has 1 - POSE_STEP_KEEP of the say.
+    offset = stepped(predicted=nxt[..., :3] + [0.1, 0.0, 0.0]) - nxt[..., :3]
+    np.testing.assert_allclose(offset[..., 0], 0.1 * (1 - core_rollout.POSE_STEP_KEEP), atol=1e-5)
+
+    # The run-time loop: a point p (x + iz) of the last root frame is p * turn + shift in the new one.
+    turns = np.exp(1j * angle[:, 0])
+    smoothing = core_rollout._Smoothing(len(motion))
+    smoothing.set_moves(list(zip(turns, -(motion[:, 0] + 1j * motion[:, 2]) / FPS * turns)))
+    state = np.zeros((len(motion), NUM_BONES, core_rollout.STATE_WIDTH))
+    state[..., 0] = 1.0
+    state[..., core_rollout._POSITION] = shown[..., :3]
+    state[..., core_rollout._PREDICTED] = y[1:, core_rollout._PREDICTED_COLUMNS].reshape(len(motion), NUM_BONES, -1)
+    np.testing.assert_allclose(state @ smoothing.matrix, nxt[..., :3], atol=1e-5)
+
+    carry = carry_forward_matrix()
+    stats = normalisation(x, y - x @ carry)
+    norm_x = torch.from_numpy((x - stats["x_mean"]) / stats["x_std"])
+    perfect = torch.from_numpy((y - x @ carry - stats["y_mean"]) / stats["y_std"])
+    model = MANN(experts=2, hidden=8)  # only its statistics and skip are used
+    model.set_normalisation(**stats)
+    model.set_carry_forward(carry, np.zeros((len(CONTACT_SITES), OUTPUT_DIM)))
+    fed = fed_back_input(model, norm_x[2:], norm_x[1:-1], perfect[1:-1], motion=torch.from_numpy(motion[:-1]))
+    assert torch.allclose(fed, norm_x[2:], atol=1e-3)
+
+
 def test_rollout_training_lowers_the_loss(tmp_path):
     dataset = write_sequence_dataset(tmp_path / "seq.npz")
     summary = train(tiny_config(carry_forward=1.0, rollout_steps=4, epochs=6, learning_rate=3e-3), dataset, tmp_path / "run",
@@ -667,21 +710,24 @@ def test_training_with_the_stance_and_slide_losses(tmp_path):
     dataset = write_sequence_dataset(tmp_path / "seq.npz")
     runs = {}
     for name, losses in {"none": {}, "stance": {"stance_loss": 1.0}, "slide": {"slide_loss": 1.0},
-                         "contact": {"slide_loss": 1.0, "slide_paws": "contact"}}.items():
+                         "contact": {"slide_loss": 1.0, "slide_paws": "contact"},
+                         "pose step": {"slide_loss": 1.0, "rollout_feedback": "pose_step"}}.items():
         train(tiny_config(carry_forward=1.0, rollout_steps=4, epochs=2, **losses), dataset, tmp_path / name,
               resume=False)
         runs[name] = load_checkpoint(tmp_path / name / "last.pt")["train_loss"]
-    assert all(math.isfinite(loss) for loss in runs.values()) and len(set(runs.values())) == 4
-    for bad in ({"stance_loss": -1.0}, {"slide_loss": -0.5}, {"slide_paws": "model"}):
+    assert all(math.isfinite(loss) for loss in runs.values()) and len(set(runs.values())) == 5
+    for bad in ({"stance_loss": -1.0}, {"slide_loss": -0.5}, {"slide_paws": "model"}, {"rollout_feedback": "raw"}):
         with pytest.raises(ConfigError) as error:
             tiny_config(**bad).validate()
         assert one_sentence(error.value)
 
 
-def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas():
+@pytest.mark.parametrize("feedback", ROLLOUT_FEEDBACK)
+def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas(feedback):
     """A "model" that outputs a real clip's own next frames, fed back as rollout_footfalls feeds a
-    model, plants each paw as often as the data has it standing: the rollout carries its pose and
-    root motion into one frame as the dataset defines them."""
+    model (as it is, or as the run-time pose step moves it), plants each paw as often as the data
+    has it standing: the rollout carries its pose and root motion into one frame as the dataset
+    defines them."""
     path = mocap_directory() / "D1_004_KAN01_001.bvh"
     if not path.is_file():
         pytest.skip(f"the MANN dog mocap is not at {path.parent}")
@@ -693,14 +739,14 @@ def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas():
 
     def clip_itself(inputs):
         step = next(calls)
-        np.testing.assert_allclose(inputs, x[starts + step], atol=1e-5)  # its fed-back pose is the clip's
+        np.testing.assert_allclose(inputs, x[starts + step], atol=1e-4)  # its fed-back pose is the clip's
         return y[starts + step]
-    feet = rollout_footfalls(clip_itself, x, y, continues, steps, every=7)
-    assert feet["steps"] == steps and feet["rollouts"] == len(starts)
+    feet = rollout_footfalls(clip_itself, x, y, continues, steps, every=7, feedback=feedback)
+    assert feet["steps"] == steps and feet["rollouts"] == len(starts) and feet["feedback"] == feedback
     busiest = int(np.argmax(feet["frames"]))
     model, data = (np.array(feet[key][busiest], dtype=float) for key in ("model", "data"))
     assert feet["frames"][busiest] >= 200 and data.min() > 0.05, (feet["frames"], data)
     np.testing.assert_allclose(model, data, atol=0.03)
     with pytest.raises(DatasetError) as error:
-        rollout_footfalls(clip_itself, x, y, continues, len(y) + 1)
+        rollout_footfalls(clip_itself, x, y, continues, len(y) + 1, feedback=feedback)
     assert one_sentence(error.value)

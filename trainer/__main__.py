@@ -19,6 +19,7 @@ if sys.argv[1:2] == ["quality"]:
 from blender_addon.core.engine import BACKENDS, WEIGHTS, load_engine  # noqa: E402
 from blender_addon.core.errors import run_command  # noqa: E402
 from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
+from .config import ROLLOUT_FEEDBACK  # noqa: E402
 
 TRAINED_ON = ("the MANN dog motion-capture data (Zhang, Starke, Komura, Saito, SIGGRAPH 2018; University of "
               "Edinburgh): real clips with automatic style labels, IK-synthesised sneak/eat/hydrate, mirrored")
@@ -80,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--rollout-steps", type=int, default=0, metavar="N",
                     help="also count the paws the model plants in rollouts of N frames from the clips' own "
                          "inputs, against the clips' (e.g. 120; default: none)")
+    ev.add_argument("--rollout-feedback", choices=ROLLOUT_FEEDBACK, default="pose_step",
+                    help="the pose those rollouts feed back: as the run-time pose step moves the bones "
+                         "(pose_step, the default) or the model's prediction as it is")
 
     qual = sub.add_parser("quality", help="run the motion-quality suite against DESIGN.md's targets and write a "
                                           "report with plots (needs matplotlib)")
@@ -144,7 +148,7 @@ def _evaluate(args, extra) -> None:
     if args.rollout_steps:
         engine = load_engine(args.model)
         scores["rollout_footfalls"] = rollout_footfalls(engine.run, data.X, data.Y, data.continues(),
-                                                        args.rollout_steps)
+                                                        args.rollout_steps, feedback=args.rollout_feedback)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(scores, indent=2))
     o = scores["overall"]
@@ -154,8 +158,9 @@ def _evaluate(args, extra) -> None:
         for lo, hi, frames, ratio in zip(feet["speed_bins"], feet["speed_bins"][1:] + [None], feet["frames"],
                                          feet["ratio"]):
             shown = " / ".join("-" if r is None else f"{r:.2f}" for r in ratio)
-            print(f"rollouts of {feet['steps']} frames, root {lo:g}{f'-{hi:g}' if hi else '+'} m/s ({frames} "
-                  f"frames): the model plants each paw {shown} times as often as the clips")
+            print(f"rollouts of {feet['steps']} frames ({feet['feedback']} fed back), root "
+                  f"{lo:g}{f'-{hi:g}' if hi else '+'} m/s ({frames} frames): the model plants each paw {shown} "
+                  "times as often as the clips")
 
 
 def _quality(args, extra) -> None:

@@ -24,6 +24,7 @@ from blender_addon.core.mann_model import GATING_HIDDEN
 # A column this flat (constant up to float noise) is normalised with std 1, in training and evaluation.
 MIN_STD = 1e-6
 SLIDE_PAWS = ("data", "contact")  # TrainConfig.slide_paws
+ROLLOUT_FEEDBACK = ("prediction", "pose_step")  # TrainConfig.rollout_feedback, evaluate --rollout-feedback
 
 
 class ConfigError(MannError, ValueError):
@@ -69,6 +70,10 @@ class TrainConfig:
     # back-propagates through the steps, so the model learns to correct its own drift, as it
     # must at run time. 1 = one step ahead from the mocap (teacher forcing, the thesis).
     rollout_steps: int = 1
+    # The pose a rollout step feeds back: "prediction" (the network's, as it is) or "pose_step"
+    # (as the run-time loop moves the bones: its predicted positions averaged with the last ones
+    # moved by the root motion it predicted a step before, plus its velocity; footfalls.pose_step).
+    rollout_feedback: str = "prediction"
     # Draw a training window in proportion to (share of its style in the training rows) ** -x:
     # 0 draws every window alike; 0.5 draws standing on the hind legs (under 2 % of the data)
     # about 5x as often as its share. Epochs keep their length.
@@ -133,6 +138,8 @@ class TrainConfig:
         need(self.input_noise >= 0, f"input_noise must not be negative, not {self.input_noise}.")
         need(1 <= self.rollout_steps <= self.batch_size,
              f"rollout_steps must be between 1 and batch_size ({self.batch_size}), not {self.rollout_steps}.")
+        need(self.rollout_feedback in ROLLOUT_FEEDBACK,
+             f"rollout_feedback must be one of {', '.join(ROLLOUT_FEEDBACK)}, not '{self.rollout_feedback}'.")
         need(self.style_balance >= 0, f"style_balance must not be negative, not {self.style_balance}.")
         need(self.stance_loss >= 0, f"stance_loss must not be negative, not {self.stance_loss}.")
         need(self.slide_loss >= 0, f"slide_loss must not be negative, not {self.slide_loss}.")

@@ -21,12 +21,12 @@ import os
 import numpy as np
 
 from blender_addon.core.engine import load_engine
-from blender_addon.core.features import (FPS, INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
-                                         carry_forward_matrix, contact_carry_matrix, input_contacts,
-                                         output_quantities)
+from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT,
+                                         OUTPUT_DIM, STYLE_NAMES, carry_forward_matrix, contact_carry_matrix,
+                                         input_contacts, output_quantities)
 from .config import MIN_STD
 from .dataset import DatasetError, rollout_starts
-from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, stance_targets
+from .footfalls import PAW_BONES, PAW_INPUT_COLUMNS, arrival_motion, ground_step, pose_step, stance_targets
 from .motion_metrics import PLANTED_HEIGHT, PLANTED_SPEED, json_numbers, planted_by_speed
 
 FLOOR_SHARE = 0.1  # of the pooled std of an output's quantity: no column weighs over 100x its kind
@@ -96,17 +96,19 @@ def evaluate(model_path: str | os.PathLike, X: np.ndarray, Y: np.ndarray, styles
 
 
 def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, steps: int,
-                      every: int | None = None) -> dict:
+                      every: int | None = None, feedback: str = "pose_step") -> dict:
     """How often the paws of a model (`run`: raw inputs (N, 516) to raw outputs, as an engine's
     `run`) stand in rollouts of `steps` frames from the data's own inputs, one starting every
     `every` frames (by default half a rollout, so that the scored halves tile the clips): as in
     rollout training, each step's input is the data's trajectory with the pose the model output a
-    step before, and the root moves by the root motion it output. A paw stands as the quality
-    report counts it (slower than PLANTED_SPEED over the ground, lower than PLANTED_HEIGHT),
+    step before, and the root moves by the root motion it output. `feedback` (config.ROLLOUT_FEEDBACK)
+    says which pose: "pose_step" as the run-time loop moves the bones (footfalls.pose_step),
+    "prediction" the model's as it is. A paw stands as the quality report counts it (slower than
+    PLANTED_SPEED over the ground, from the input's pose to the next, lower than PLANTED_HEIGHT),
     scored over each rollout's second half and binned by the data's root speed
     (motion_metrics.SPEED_BINS), next to the data's standing paws of the same rows. Without the
-    run time's authored trajectory, pose smoothing and path correction, it shows whether the
-    network keeps its footfalls once its own poses feed back."""
+    run time's authored trajectory and path correction, it shows whether the network keeps its
+    footfalls once its own poses feed back."""
     X, Y = np.asarray(X, np.float32), np.asarray(Y, np.float32)
     starts = rollout_starts(np.asarray(continues, bool), steps)[::every or max(steps // 2, 1)]
     if steps < 2 or len(starts) == 0:
@@ -119,19 +121,25 @@ def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, 
         rows = starts + step
         if step:
             x = X[rows].copy()
-            x[:, INPUT.bones] = y[:, OUTPUT.bones]
+            x[:, INPUT.bones] = shown.reshape(len(x), -1)
             motion = y[:, OUTPUT.root]
+        angle = motion[:, 1:2] / FPS
+        cos, sin = np.cos(angle), np.sin(angle)
         y = run(x)
+        # The pose the next step shows (and reads).
+        shown = y[:, OUTPUT.bones].reshape(len(y), NUM_BONES, BONE_WIDTH).copy()
+        if feedback == "pose_step":
+            last = x[:, INPUT.bones].reshape(len(x), NUM_BONES, BONE_WIDTH)[..., :3]
+            shown[..., :3] = np.stack(pose_step(last, shown[..., :3], shown[..., 9:12], motion, cos, sin), -1)
         if step >= steps // 2:
             before = x[:, PAW_INPUT_COLUMNS[:, None] + np.arange(3)]
-            after = y[:, PAW_OUTPUT_COLUMNS[:, None] + np.arange(3)]
-            angle = motion[:, 1:2] / FPS
-            dx, dz = ground_step(before, after, motion, np.cos(angle), np.sin(angle))
+            after = shown[:, PAW_BONES, :3]
+            dx, dz = ground_step(before, after, motion, cos, sin)
             kept.append(((np.hypot(dx, dz) * FPS < PLANTED_SPEED) & (after[..., 1] < PLANTED_HEIGHT), rows))
     planted = np.concatenate([p for p, _ in kept])
     rows = np.concatenate([r for _, r in kept])
     speed = np.hypot(Y[rows, OUTPUT.root.start], Y[rows, OUTPUT.root.start + 2])
     model, data = planted_by_speed(planted, speed), planted_by_speed(data_standing[rows], speed)
-    return {"steps": steps, "rollouts": len(starts), "speed_bins": [float(e) for e in model.edges[:-1]],
+    return {"steps": steps, "feedback": feedback, "rollouts": len(starts), "speed_bins": [float(e) for e in model.edges[:-1]],
             "frames": model.counts.tolist(), "model": json_numbers(model.share), "data": json_numbers(data.share),
             "ratio": json_numbers(model.ratio(data))}

@@ -31,13 +31,13 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from blender_addon.core.errors import MannError
-from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
+from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
 from blender_addon.core.mann_model import read_mann_weights
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError, rollout_starts
-from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, stance_targets
+from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, pose_step, stance_targets
 from .model import MANN, from_mann_weights
 from .motion_metrics import PLANTED_SPEED
 
@@ -309,18 +309,25 @@ def slide_error(x_raw: torch.Tensor, raw: torch.Tensor, standing: torch.Tensor, 
 
 
 def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, prediction: torch.Tensor,
-                   raw: torch.Tensor | None = None) -> torch.Tensor:
+                   raw: torch.Tensor | None = None, motion: torch.Tensor | None = None) -> torch.Tensor:
     """The next normalised input of a rollout as the run-time loop builds it: the mocap's
     trajectory (x_next's; the authored control stands in for it) and the pose the network
     predicted (`prediction`, its normalised output for the normalised input x) as the model
-    file outputs it. (The loop also averages the predicted positions with the
-    velocity-integrated previous ones; leaving that out here trains the network on a harsher
-    feedback than it gets.)"""
+    file outputs it (`raw`, where the caller has it). With `motion` (the root motion from x's
+    input frame's root to the prediction's), its positions as the run-time pose step moves them
+    (footfalls.pose_step: averaged with x's, moved by that motion, plus the predicted velocity)."""
     assert INPUT.bones.stop == INPUT_DIM  # the pose is the input's last block
-    if raw is None:  # raw: the raw output, where the caller has it
+    if raw is None:
         raw = model.raw_output(x * model.x_std + model.x_mean, prediction)
-    pose = (raw[:, OUTPUT.bones] - model.x_mean[INPUT.bones]) / model.x_std[INPUT.bones]
-    return torch.cat([x_next[:, :INPUT.bones.start], pose], 1)
+    mean, std = model.x_mean[INPUT.bones], model.x_std[INPUT.bones]
+    pose = raw[:, OUTPUT.bones]
+    if motion is not None:
+        bones = pose.reshape(len(pose), NUM_BONES, BONE_WIDTH)
+        shown = (x[:, INPUT.bones] * std + mean).reshape(len(x), NUM_BONES, BONE_WIDTH)[..., :3]
+        angle = motion[:, 1:2] / FPS
+        stepped = pose_step(shown, bones[..., :3], bones[..., 9:12], motion, torch.cos(angle), torch.sin(angle))
+        pose = torch.cat([torch.stack(stepped, -1), bones[..., 3:]], -1).reshape(len(pose), -1)
+    return torch.cat([x_next[:, :INPUT.bones.start], (pose - mean) / std], 1)
 
 
 # --------------------------------------------------------------------------- training
@@ -414,11 +421,13 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
 
     if config.stance_loss or config.slide_loss:
         standing, stance_position = (torch.from_numpy(a[train_rows]).to(device) for a in stance_targets(data.Y))
-    if config.slide_loss:
+    uses_motion = bool(config.slide_loss) or config.rollout_feedback == "pose_step"
+    if uses_motion:
         motion, arrived = arrival_motion(data.Y, data.continues())
+        arrival = torch.from_numpy(motion[train_rows]).to(device)
+    if config.slide_loss:
         slide_valid = torch.from_numpy(arrived[train_rows, None]).to(device)
         slide_standing = standing * slide_valid
-        arrival = torch.from_numpy(motion[train_rows]).to(device)
     carry = carry_matrix(config)
     contact_carry = contact_carry_matrix() * bool(carry.any())
     # What the network learns: the change from the carried-forward input.
@@ -499,16 +508,17 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 # The root motion from the input's root to the prediction's: the data's at the first
                 # step, then the one the network predicted a step before, which moves the root at run
                 # time. Detached: trained through it, the root followed the paws off the paths.
-                motion = (arrival[rows] if not step else raw[:, OUTPUT.root].detach()) if config.slide_loss else None
                 if step:
                     rows = rows + 1
-                    x = fed_back_input(model, x_train[rows], x, prediction, raw)
+                    x = fed_back_input(model, x_train[rows], x, prediction, raw,
+                                       motion if config.rollout_feedback == "pose_step" else None)
+                    motion = raw[:, OUTPUT.root].detach() if uses_motion else None
                     prediction = net(x)
                     loss = loss + scaled_mse(prediction, moved_target(rows, x), train_loss_scale)
-                raw = None  # the raw output, computed once a step where the stance or slide loss needs it
-                if config.stance_loss or config.slide_loss:
-                    x_raw = x * model.x_std + model.x_mean
-                    raw = model.raw_output(x_raw, prediction)
+                else:
+                    motion = arrival[rows] if uses_motion else None
+                x_raw = x * model.x_std + model.x_mean
+                raw = model.raw_output(x_raw, prediction)
                 if config.stance_loss:
                     loss = loss + config.stance_loss * stance_error(raw, standing[rows], stance_position[rows])
                 if config.slide_loss:

@@ -170,23 +170,28 @@ def _start(authored: AuthoredSignal) -> tuple[TrajectoryBuffer, np.ndarray]:
     return buffer, state
 
 
+# The pose step's share of a bone's last position (moved into the current root frame, plus the
+# predicted velocity over a frame) in its new one; the network's predicted position has the rest.
+POSE_STEP_KEEP = 0.5
+
+
 class _Smoothing:
     """The pose step as one product per character: a bone's new position (relative to the current
-    root) is the mean of its last one moved into the current root frame and the network's
-    prediction plus its velocity over a frame, state @ matrix (B, STATE_WIDTH, 3)."""
+    root) is POSE_STEP_KEEP x (its last one moved into the current root frame + its predicted
+    velocity over a frame) + the rest x the network's prediction, state @ matrix (B, STATE_WIDTH, 3)."""
 
     def __init__(self, n: int):
         self.matrix = np.zeros((n, STATE_WIDTH, 3))
-        self.matrix[:, _VELOCITY] = (0.5 / FPS) * np.eye(3)
-        self.matrix[:, _PREDICTION] = 0.5 * np.eye(3)
+        self.matrix[:, _VELOCITY] = (POSE_STEP_KEEP / FPS) * np.eye(3)
+        self.matrix[:, _PREDICTION] = (1.0 - POSE_STEP_KEEP) * np.eye(3)
 
     def set_moves(self, moves: list[tuple[complex, complex]]) -> None:
         """The last step's (turn, shift) of each character (`TrajectoryBuffer.last_step_moves`): a
         network-frame point (x, y, z) moves to (x c - z s, y, x s + z c) + (shift, 0), turn = c + is."""
-        rows = []  # of the 1 and of the last position (state columns 0 .. 3)
+        rows, keep = [], POSE_STEP_KEEP  # of the 1 and of the last position (state columns 0 .. 3)
         for turn, shift in moves:
-            c, s = 0.5 * turn.real, 0.5 * turn.imag
-            rows += (0.5 * shift.real, 0.0, 0.5 * shift.imag, c, 0.0, s, 0.0, 0.5, 0.0, -s, 0.0, c)
+            c, s = keep * turn.real, keep * turn.imag
+            rows += (keep * shift.real, 0.0, keep * shift.imag, c, 0.0, s, 0.0, keep, 0.0, -s, 0.0, c)
         self.matrix[:, :_POSITION.stop] = np.array(rows).reshape(len(moves), _POSITION.stop, 3)
 
 
