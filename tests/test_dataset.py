@@ -40,11 +40,12 @@ def test_consecutive_samples_agree():
     assert np.allclose(bones.vel[1:], out.bones.vel[:-1], atol=1e-4)
 
 
-def test_the_run_time_update_reproduces_the_clip_from_true_outputs():
+@pytest.mark.parametrize("root_smoothing", [2.0, 12.0])
+def test_the_run_time_update_reproduces_the_clip_from_true_outputs(root_smoothing):
     """Decoding Y(t) with the engine's own root and pose updates lands on frame t + 1."""
     clip = walking_in_a_circle()
-    root, facing = root_trajectory(clip)
-    _, y, _ = clip_features(clip)
+    root, facing = root_trajectory(clip, root_smoothing)
+    _, y, _ = clip_features(clip, root_smoothing)
     out = decode_output(y.astype(np.float64))
     t = np.arange(1, clip.frames - 1)
     new_root = root[t] + to_world(out.root[:, [0, 2]] / FPS, facing[t])
@@ -56,6 +57,25 @@ def test_the_run_time_update_reproduces_the_clip_from_true_outputs():
     # Walking forward: positive forward speed near 1 m/s, turning toward +X (positive yaw rate).
     assert np.median(out.root[:, 2]) == pytest.approx(1.0, abs=0.05)
     assert np.median(out.root[:, 1]) == pytest.approx(0.5, abs=0.05)
+
+
+def test_a_smoother_root_leaves_the_hips_sway_to_the_bones():
+    """Hips swaying 3 cm sideways at 2 Hz on a straight walk: the default root keeps the sway, a
+    root smoothed over 12 frames (0.2 s) leaves it to the bones, and either stays on the path at
+    the clip's ends (reflected through them, not pulled back)."""
+    frames, t = 240, np.arange(240) / FPS
+    pos, rot = skeleton.standing_pose()
+    sway = 0.03 * np.sin(2 * np.pi * 2.0 * t)
+    positions = pos[None] + np.stack([sway, np.zeros(frames), 1.5 * t], -1)[:, None]
+    clip = Clip("sway", positions, np.repeat(rot[None], frames, 0))
+    for smoothing, kept in ((2.0, (0.8, 1.0)), (12.0, (0.0, 0.05))):
+        root, _ = root_trajectory(clip, smoothing)
+        middle = slice(40, frames - 40)
+        assert kept[0] < np.abs(root[middle, 0]).max() / 0.03 < kept[1], smoothing
+        assert np.abs(root[[0, -1], 1] - positions[[0, -1], 0, 2]).max() < 1e-3, smoothing  # on the path
+        x, _, _ = clip_features(clip, smoothing)
+        hips = decode_input(x)[1].pos[:, 0, 0]  # the hips' sideways offset from the root (a frame before)
+        assert np.abs(hips[middle]).max() > (0.02 if smoothing > 2 else 0.0)
 
 
 def test_speed_is_the_path_length_over_the_next_second():

@@ -538,7 +538,8 @@ def test_the_run_time_pose_step_of_a_clips_own_frames_is_its_next_frame():
     model.set_normalisation(**stats)
     model.set_carry_forward(carry, np.zeros((len(CONTACT_SITES), OUTPUT_DIM)))
     fed = fed_back_input(model, norm_x[2:], norm_x[1:-1], perfect[1:-1], motion=torch.from_numpy(motion[:-1]))
-    assert torch.allclose(fed, norm_x[2:], atol=1e-3)
+    raw_error = (fed - norm_x[2:]) * torch.from_numpy(stats["x_std"])  # near-flat columns: std 4e-6
+    assert raw_error.abs().max() < 1e-5
 
 
 def test_rollout_training_lowers_the_loss(tmp_path):
@@ -576,7 +577,7 @@ def test_style_balance_draws_rare_styles_more_often():
     assert stand_share == pytest.approx(np.sqrt(0.1) / (np.sqrt(0.1) + np.sqrt(0.9)))  # 0.25 instead of 0.1
 
 
-def test_fine_tuning_starts_from_a_checkpoint_of_the_same_data_only(trained, dataset, tmp_path):
+def test_fine_tuning_starts_from_a_checkpoints_function(trained, dataset, tmp_path):
     out, _ = trained
     source = load_checkpoint(out / "last.pt")
     summary = train(tiny_config(carry_forward=1.0, epochs=1, learning_rate=1e-9, weight_decay=0.0,
@@ -597,11 +598,18 @@ def test_fine_tuning_starts_from_a_checkpoint_of_the_same_data_only(trained, dat
     for name in ("expert0_w", "gate2_w", "expert2_w", "expert2_b"):
         assert torch.allclose(half[name], source["model"][name], atol=1e-5)
 
+    # Another dataset (other input and output statistics): the model computes the source's
+    # function, its input and output layers re-expressed for its own normalisation.
     other_data = write_dataset(tmp_path / "other.npz", seed=5)
-    with pytest.raises(ConfigError) as other_split:
-        train(tiny_config(carry_forward=1.0, epochs=1, init_from=str(out / "last.pt")), other_data, tmp_path / "bad",
-              resume=False)
-    assert one_sentence(other_split.value)
+    train(tiny_config(carry_forward=1.0, epochs=1, learning_rate=1e-9, weight_decay=0.0,
+                      init_from=str(out / "last.pt")), other_data, tmp_path / "other", resume=False)
+    other = load_checkpoint(tmp_path / "other" / "last.pt")
+    assert not torch.allclose(other["model"]["x_mean"], source["model"]["x_mean"])
+    assert not torch.allclose(other["model"]["y_std"], source["model"]["y_std"])
+    x = torch.from_numpy(Dataset.load(other_data).X[:50])
+    with torch.no_grad():
+        before, after = (model_from_checkpoint(c).eval().forward_raw(x) for c in (source, other))
+    assert torch.allclose(after, before, atol=1e-4 * float(before.abs().max()))
     with pytest.raises(CheckpointError):
         train(tiny_config(carry_forward=1.0, epochs=1, init_from=str(tmp_path / "none.pt")), dataset,
               tmp_path / "bad2", resume=False)
@@ -739,7 +747,9 @@ def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas(feedback):
 
     def clip_itself(inputs):
         step = next(calls)
-        np.testing.assert_allclose(inputs, x[starts + step], atol=1e-4)  # its fed-back pose is the clip's
+        # Its fed-back pose is the clip's. (The clip's first row has no arrival motion, so the pose
+        # step of a rollout from there moves the last pose by none: 0.1 mm here, halved every step.)
+        np.testing.assert_allclose(inputs, x[starts + step], atol=2e-4)
         return y[starts + step]
     feet = rollout_footfalls(clip_itself, x, y, continues, steps, every=7, feedback=feedback)
     assert feet["steps"] == steps and feet["rollouts"] == len(starts) and feet["feedback"] == feedback

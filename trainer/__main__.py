@@ -19,7 +19,10 @@ if sys.argv[1:2] == ["quality"]:
 from blender_addon.core.engine import BACKENDS, WEIGHTS, load_engine  # noqa: E402
 from blender_addon.core.errors import run_command  # noqa: E402
 from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
+from .clip import ROOT_SMOOTHING  # noqa: E402
 from .config import ROLLOUT_FEEDBACK  # noqa: E402
+
+MAX_ROOT_SMOOTHING = 60.0  # frames: a second's sigma already smooths a turn away
 
 TRAINED_ON = ("the MANN dog motion-capture data (Zhang, Starke, Komura, Saito, SIGGRAPH 2018; University of "
               "Edinburgh): real clips with automatic style labels, IK-synthesised sneak/eat/hydrate, mirrored")
@@ -36,6 +39,13 @@ def _threads(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, not {text}")
+    return value
+
+
+def _root_smoothing(text: str) -> float:
+    value = float(text)
+    if not 0 <= value <= MAX_ROOT_SMOOTHING:
+        raise argparse.ArgumentTypeError(f"must be between 0 and {MAX_ROOT_SMOOTHING:g} frames, not {text}")
     return value
 
 
@@ -56,6 +66,9 @@ def _parser() -> argparse.ArgumentParser:
     prep.add_argument("--no-ik-styles", action="store_true", help="do not synthesise sneak/eat/hydrate")
     prep.add_argument("--workers", type=int, default=None, help="processes (default: one per CPU)")
     prep.add_argument("--seed", type=int, default=0)
+    prep.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
+                      help="smooth the root (the hips on the ground) over this many frames (Gaussian sigma; "
+                           f"default {ROOT_SMOOTHING:g}, which keeps the hips' sway with the gait)")
 
     tr = sub.add_parser("train", help="train (or resume training) a MANN on a dataset")
     tr.add_argument("dataset")
@@ -78,6 +91,8 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--labels", default="data/labels", help="folder of per-clip label files")
     ev.add_argument("--synthetic", action="store_true",
                     help="also score the IK styles (sneak, eat, hydrate) and mirror images, as in training")
+    ev.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
+                    help="the root's smoothing the model was trained with (prepare --root-smoothing)")
     ev.add_argument("--rollout-steps", type=int, default=0, metavar="N",
                     help="also count the paws the model plants in rollouts of N frames from the clips' own "
                          "inputs, against the clips' (e.g. 120; default: none)")
@@ -118,7 +133,8 @@ def _prepare(args, extra) -> None:
     from .dataset import build_dataset
     start = time.perf_counter()
     data = build_dataset(list_bvh(args.bvh or default_bvh_dir()), labels_dir=args.labels, mirror=not args.no_mirror,
-                         ik_styles=not args.no_ik_styles, seed=args.seed, workers=args.workers)
+                         ik_styles=not args.no_ik_styles, seed=args.seed, workers=args.workers,
+                         root_smoothing=args.root_smoothing)
     data.save(args.out)
     sources = {str(n): int((data.source == i).sum()) for i, n in enumerate(data.source_names)}
     print(f"Wrote {args.out}: {len(data.X)} samples from {len(data.group_names)} clips in "
@@ -143,7 +159,7 @@ def _evaluate(args, extra) -> None:
     from .dataset import build_dataset
     from .evaluate import evaluate, rollout_footfalls
     data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=args.synthetic,
-                         ik_styles=args.synthetic, progress=False)
+                         ik_styles=args.synthetic, progress=False, root_smoothing=args.root_smoothing)
     scores = evaluate(args.model, data.X, data.Y, data.styles)
     if args.rollout_steps:
         engine = load_engine(args.model)

@@ -36,18 +36,32 @@ class Clip:
         return Clip(self.name, self.positions, self.rotations, styles, self.mirrored, self.source, dict(self.meta))
 
 
-def root_trajectory(clip: Clip, smoothing_frames: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+# The root's Gaussian smoothing (sigma, frames): the default keeps the hips' sway with the gait.
+ROOT_SMOOTHING = 2.0
+
+
+def root_trajectory(clip: Clip, smoothing_frames: float = ROOT_SMOOTHING) -> tuple[np.ndarray, np.ndarray]:
     """The root of every frame: the hips' ground projection (F, 2) as network (x, z),
-    and the facing (F, 2) on the ground.
+    and the facing (F, 2) on the ground, both smoothed over `smoothing_frames` (sigma).
 
     The facing blends two estimates, each weighted by how level its axis is: the
     hips' tail-to-head axis (vertical when the dog sits up or begs) and the
     forward implied by the hips' left axis (vertical when it lies on its side)."""
-    hips = smooth(clip.positions[:, 0], smoothing_frames)
+    hips = _smooth_path(clip.positions[:, 0], smoothing_frames)
     along_spine = clip.rotations[:, 0] @ HIPS_FORWARD_AXIS
     from_side = np.cross(clip.rotations[:, 0] @ HIPS_LEFT_AXIS, UP)
     forward = smooth(along_spine + from_side, smoothing_frames)
     return hips[:, [0, 2]], normalize(forward[:, [0, 2]], fallback=(0.0, 1.0))
+
+
+def _smooth_path(points: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Gaussian smoothing of points moving along a path, reflected through the end points (a dog
+    walking on at either end, not turning back, which would pull the ends back by the speed x sigma)."""
+    pad = min(int(np.ceil(3 * sigma_frames)), len(points) - 1)
+    if pad < 1:
+        return smooth(points, sigma_frames)
+    padded = np.concatenate([2 * points[0] - points[pad:0:-1], points, 2 * points[-1] - points[-2:-pad - 2:-1]])
+    return smooth(padded, sigma_frames)[pad:len(padded) - pad]
 
 
 def root_velocity(root: np.ndarray) -> np.ndarray:

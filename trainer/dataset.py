@@ -29,7 +29,7 @@ from blender_addon.core.features import (BoneState, FPS, NUM_FUTURE_SAMPLES, NUM
                                          INPUT_DIM, OUTPUT, OUTPUT_DIM)
 from blender_addon.core.skeleton import CONTACT_INDICES
 
-from .clip import Clip, mirror_clip, root_trajectory, root_velocity
+from .clip import ROOT_SMOOTHING, Clip, mirror_clip, root_trajectory, root_velocity
 
 PAD = BUFFER_ROOT       # frames of reflected trajectory beyond each end
 
@@ -47,6 +47,7 @@ class Dataset:
     group_names: np.ndarray  # (C,) str
     source: np.ndarray       # (N,) int8 into source_names
     source_names: np.ndarray
+    root_smoothing: float = ROOT_SMOOTHING  # the root's smoothing (clip.root_trajectory) it was built with
 
     def save(self, path: str | os.PathLike) -> None:
         path = Path(path)
@@ -86,7 +87,9 @@ class Dataset:
                            group_names=np.asarray(npz["group_names"]).astype(str),
                            source=np.asarray(npz["source"]) if "source" in npz.files else np.zeros(n, np.int8),
                            source_names=(np.asarray(npz["source_names"]).astype(str) if "source_names" in npz.files
-                                         else np.array(["mocap"])))
+                                         else np.array(["mocap"])),
+                           root_smoothing=(float(npz["root_smoothing"]) if "root_smoothing" in npz.files
+                                           else ROOT_SMOOTHING))
         except DatasetError:
             raise
         except Exception as exc:  # not a zip, a truncated file, an object array, ...
@@ -149,12 +152,13 @@ def contact_labels(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     return (low & slow).astype(np.float32)
 
 
-def clip_features(clip: Clip) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """X (T, 516), Y (T, 367) and root styles (T, 9) for frames 1 .. F-2 of a clip."""
+def clip_features(clip: Clip, root_smoothing: float = ROOT_SMOOTHING) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X (T, 516), Y (T, 367) and root styles (T, 9) for frames 1 .. F-2 of a clip, relative to
+    its root smoothed over `root_smoothing` frames (`clip.root_trajectory`)."""
     if clip.frames < 3:
         return np.zeros((0, INPUT_DIM), np.float32), np.zeros((0, OUTPUT_DIM), np.float32), np.zeros((0, NUM_STYLES))
     styles = clip.styles if clip.styles is not None else np.eye(NUM_STYLES)[np.ones(clip.frames, int)]
-    root, facing = root_trajectory(clip)
+    root, facing = root_trajectory(clip, root_smoothing)
     root_vel = root_velocity(root)
     speed = _speed(root)
     velocities = np.diff(clip.positions, axis=0, prepend=clip.positions[:1]) * FPS
@@ -196,7 +200,7 @@ def clip_features(clip: Clip) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """Every variant of one BVH clip: itself, IK styles, and the mirror images of both."""
-    path, labels_dir, mirror, ik_styles, seed = args
+    path, labels_dir, mirror, ik_styles, seed, root_smoothing = args
     from . import bvh, labels
     clip = bvh.read_bvh(path)
     # Heights above the ground under the dog: a few clips stand it on a table or a step,
@@ -211,16 +215,18 @@ def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
         variants += synthesize_styles(clip, clip.styles, np.random.default_rng([seed, zlib.crc32(clip.name.encode())]))
     if mirror:
         variants += [mirror_clip(v) for v in variants]
-    return [(("mirror:" if v.mirrored else "") + (v.source or "mocap"), *clip_features(v)) for v in variants]
+    return [(("mirror:" if v.mirrored else "") + (v.source or "mocap"), *clip_features(v, root_smoothing))
+            for v in variants]
 
 
 def build_dataset(bvh_paths, labels_dir=None, mirror: bool = True, ik_styles: bool = True, seed: int = 0,
-                  workers: int | None = None, progress: bool = True) -> Dataset:
+                  workers: int | None = None, progress: bool = True,
+                  root_smoothing: float = ROOT_SMOOTHING) -> Dataset:
     """Prepare X/Y for every clip (in parallel processes); rows keep their clip as `group`."""
     bvh_paths = [Path(p) for p in bvh_paths]
     if not bvh_paths:
         raise DatasetError("There are no BVH clips to build a dataset from.")
-    jobs = [(p, labels_dir, mirror, ik_styles, seed) for p in bvh_paths]
+    jobs = [(p, labels_dir, mirror, ik_styles, seed, root_smoothing) for p in bvh_paths]
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     if workers > 1:
         with ProcessPoolExecutor(workers) as pool:
@@ -241,7 +247,8 @@ def build_dataset(bvh_paths, labels_dir=None, mirror: bool = True, ik_styles: bo
     data = {k: np.concatenate(v) for k, v in parts.items()}
     if len(data["X"]) == 0:
         raise DatasetError("The clips are too short to give any training samples.")
-    return Dataset(group_names=np.array([p.stem for p in bvh_paths]), source_names=np.array(source_names), **data)
+    return Dataset(group_names=np.array([p.stem for p in bvh_paths]), source_names=np.array(source_names),
+                   root_smoothing=float(root_smoothing), **data)
 
 
 def _progress(iterable, total: int, enabled: bool):

@@ -34,7 +34,7 @@ from blender_addon.core.errors import MannError
 from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT, OUTPUT_DIM, STYLE_NAMES,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
-from blender_addon.core.mann_model import read_mann_weights
+from blender_addon.core.mann_model import NUM_LAYERS, read_mann_weights
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError, rollout_starts
 from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, pose_step, stance_targets
@@ -250,19 +250,35 @@ def loss_weights(config: TrainConfig) -> np.ndarray:
 
 def initial_weights(model: MANN, path: str) -> None:
     """Load a checkpoint's network (or a model file's: .onnx, such as the shipped model) into a
-    freshly built model of the same input normalisation (so the same dataset and split). The
-    model keeps its own skip and output normalisation, so
-    the skip may differ: the network's normalised output carries over as it is. (Rescaling the
-    output layer to keep the network's share of the raw output the same instead adds the
-    checkpoint's share of a quantity to a skip that now carries it whole; measured worse,
-    2026-12-12.)"""
+    freshly built model. Its input layers are re-expressed for the model's input normalisation,
+    so another dataset (another root smoothing, say) starts from the same function. The model
+    keeps its own skip and output normalisation: with the same skip the output layer is
+    re-expressed too, with another the network's normalised output carries over as it is.
+    (Rescaling the output layer to keep the network's share of the raw output the same instead
+    adds the checkpoint's share of a quantity to a skip that now carries it whole; measured
+    worse, 2026-12-12.)"""
     source = _model_file_state(path) if path.lower().endswith(".onnx") else load_checkpoint(path)["model"]
-    for name in ("x_mean", "x_std"):
-        if not torch.allclose(source[name], getattr(model, name).cpu(), rtol=1e-5, atol=1e-6):
-            raise ConfigError(f"'{path}' was trained on another dataset or split (its {name} differs); "
-                              "fine-tune only from a checkpoint of the same data.")
-    own = {name: getattr(model, name).clone() for name in ("y_mean", "y_std", "carry_w", "contact_w")}
-    model.load_checkpoint_state({**source, **own})
+    source = {name: value.to(torch.float64) if value.is_floating_point() else value for name, value in source.items()}
+    own = {name: getattr(model, name).detach().cpu().to(torch.float64)
+           for name in ("x_mean", "x_std", "y_mean", "y_std", "carry_w", "contact_w")}
+    state = {**source, **own}
+    # (x - m) / s = (x - m') / s' * (s' / s) + (m' - m) / s: each input layer's rows scale, the shift
+    # joins the biases (every expert's alike: the blend sums to 1).
+    scale, shift = own["x_std"] / source["x_std"], (own["x_mean"] - source["x_mean"]) / source["x_std"]
+    gated = model.gating_indices.cpu()
+    state["expert0_w"] = source["expert0_w"] * scale[:, None]
+    state["expert0_b"] = source["expert0_b"] + (shift @ source["expert0_w"]).view_as(source["expert0_b"])
+    state["gate0_w"] = source["gate0_w"] * scale[gated, None]
+    state["gate0_b"] = source["gate0_b"] + shift[gated] @ source["gate0_w"]
+    same_skip = all(name in source and torch.equal(source[name].float(), own[name].float())
+                    for name in ("carry_w", "contact_w"))
+    if same_skip:  # h s + m = h' s' + m': the last layer's columns scale, the shift joins its biases
+        last = f"expert{NUM_LAYERS - 1}"
+        ratio = source["y_std"] / own["y_std"]
+        state[f"{last}_w"] = source[f"{last}_w"] * ratio.repeat(model.experts)
+        state[f"{last}_b"] = source[f"{last}_b"] * ratio + (source["y_mean"] - own["y_mean"]) / own["y_std"]
+    model.load_checkpoint_state({name: value.float() if value.is_floating_point() else value
+                                 for name, value in state.items()})
 
 
 def _model_file_state(path: str) -> dict:
