@@ -78,6 +78,28 @@ def test_a_smoother_root_leaves_the_hips_sway_to_the_bones():
         assert np.abs(hips[middle]).max() > (0.02 if smoothing > 2 else 0.0)
 
 
+def test_a_smoother_future_leaves_the_root_the_past_and_the_pose_alone():
+    """future_smoothing takes the future samples (input and output) from a smoother root, seen from
+    the root's own frame: their sway goes, the past samples, the pose and the root motion stay,
+    and consecutive rows still agree."""
+    frames, t = 240, np.arange(240) / FPS
+    pos, rot = skeleton.standing_pose()
+    sway = 0.03 * np.sin(2 * np.pi * 2.0 * t)
+    clip = Clip("sway", pos[None] + np.stack([sway, np.zeros(frames), 1.5 * t], -1)[:, None],
+                np.repeat(rot[None], frames, 0))
+    (x, y, _), (xs, ys, _) = clip_features(clip), clip_features(clip, future_smoothing=12.0)
+    (traj, bones), (traj_s, bones_s) = decode_input(x), decode_input(xs)
+    np.testing.assert_array_equal(traj_s.pos[:, :7], traj.pos[:, :7])
+    np.testing.assert_array_equal(bones_s.pos, bones.pos)
+    np.testing.assert_array_equal(decode_output(ys).root, decode_output(y).root)
+    # Sideways in the world (the walk keeps its facing): the sample half a second ahead.
+    middle, root_x = slice(60, frames - 60), root_trajectory(clip)[0][1:-1, 0]
+    swaying, smooth = (np.ptp(tr.pos[middle, 9, 0] + root_x[middle]) for tr in (traj, traj_s))
+    assert swaying > 0.04 and smooth < 0.1 * swaying, (swaying, smooth)
+    out = decode_output(ys)
+    assert np.allclose(traj_s.pos[1:, 6:], out.traj.pos[:-1]) and np.allclose(traj_s.dir[1:, 6:], out.traj.dir[:-1])
+
+
 def test_speed_is_the_path_length_over_the_next_second():
     traj, _ = decode_input(clip_features(walking_in_a_circle(frames=400))[0])
     assert np.median(traj.speed[:200, 6]) == pytest.approx(1.0, abs=0.02)

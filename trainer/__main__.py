@@ -69,6 +69,9 @@ def _parser() -> argparse.ArgumentParser:
     prep.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
                       help="smooth the root (the hips on the ground) over this many frames (Gaussian sigma; "
                            f"default {ROOT_SMOOTHING:g}, which keeps the hips' sway with the gait)")
+    prep.add_argument("--future-smoothing", type=_root_smoothing, default=0.0, metavar="FRAMES",
+                      help="take the trajectory's future samples from the root smoothed over this many frames, "
+                           "as an authored path's future has no gait sway (default 0: the root's own)")
 
     tr = sub.add_parser("train", help="train (or resume training) a MANN on a dataset")
     tr.add_argument("dataset")
@@ -93,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="also score the IK styles (sneak, eat, hydrate) and mirror images, as in training")
     ev.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
                     help="the root's smoothing the model was trained with (prepare --root-smoothing)")
+    ev.add_argument("--future-smoothing", type=_root_smoothing, default=0.0, metavar="FRAMES",
+                    help="the future samples' smoothing the model was trained with (prepare --future-smoothing)")
     ev.add_argument("--rollout-steps", type=int, default=0, metavar="N",
                     help="also count the paws the model plants in rollouts of N frames from the clips' own "
                          "inputs, against the clips' (e.g. 120; default: none)")
@@ -134,7 +139,7 @@ def _prepare(args, extra) -> None:
     start = time.perf_counter()
     data = build_dataset(list_bvh(args.bvh or default_bvh_dir()), labels_dir=args.labels, mirror=not args.no_mirror,
                          ik_styles=not args.no_ik_styles, seed=args.seed, workers=args.workers,
-                         root_smoothing=args.root_smoothing)
+                         root_smoothing=args.root_smoothing, future_smoothing=args.future_smoothing)
     data.save(args.out)
     sources = {str(n): int((data.source == i).sum()) for i, n in enumerate(data.source_names)}
     print(f"Wrote {args.out}: {len(data.X)} samples from {len(data.group_names)} clips in "
@@ -159,7 +164,8 @@ def _evaluate(args, extra) -> None:
     from .dataset import build_dataset
     from .evaluate import evaluate, rollout_footfalls
     data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=args.synthetic,
-                         ik_styles=args.synthetic, progress=False, root_smoothing=args.root_smoothing)
+                         ik_styles=args.synthetic, progress=False, root_smoothing=args.root_smoothing,
+                         future_smoothing=args.future_smoothing)
     scores = evaluate(args.model, data.X, data.Y, data.styles)
     if args.rollout_steps:
         engine = load_engine(args.model)

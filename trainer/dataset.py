@@ -48,6 +48,7 @@ class Dataset:
     source: np.ndarray       # (N,) int8 into source_names
     source_names: np.ndarray
     root_smoothing: float = ROOT_SMOOTHING  # the root's smoothing (clip.root_trajectory) it was built with
+    future_smoothing: float = 0.0           # ... and its future samples' (clip_features)
 
     def save(self, path: str | os.PathLike) -> None:
         path = Path(path)
@@ -89,7 +90,9 @@ class Dataset:
                            source_names=(np.asarray(npz["source_names"]).astype(str) if "source_names" in npz.files
                                          else np.array(["mocap"])),
                            root_smoothing=(float(npz["root_smoothing"]) if "root_smoothing" in npz.files
-                                           else ROOT_SMOOTHING))
+                                           else ROOT_SMOOTHING),
+                           future_smoothing=(float(npz["future_smoothing"]) if "future_smoothing" in npz.files
+                                             else 0.0))
         except DatasetError:
             raise
         except Exception as exc:  # not a zip, a truncated file, an object array, ...
@@ -152,29 +155,42 @@ def contact_labels(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     return (low & slow).astype(np.float32)
 
 
-def clip_features(clip: Clip, root_smoothing: float = ROOT_SMOOTHING) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _padded_root(clip: Clip, smoothing: float, styles: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The clip's root and facing smoothed over `smoothing` frames, and its trajectory quantities
+    padded by PAD reflected frames at each end."""
+    root, facing = root_trajectory(clip, smoothing)
+    return root, facing, {"pos": _reflect_pad(root, True), "dir": _reflect_pad(facing, False),
+                          "vel": _reflect_pad(root_velocity(root), False), "speed": _reflect_pad(_speed(root), False),
+                          "styles": _reflect_pad(styles, False)}
+
+
+def clip_features(clip: Clip, root_smoothing: float = ROOT_SMOOTHING,
+                  future_smoothing: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """X (T, 516), Y (T, 367) and root styles (T, 9) for frames 1 .. F-2 of a clip, relative to
-    its root smoothed over `root_smoothing` frames (`clip.root_trajectory`)."""
+    its root smoothed over `root_smoothing` frames (`clip.root_trajectory`). future_smoothing: the
+    trajectory's future samples (input and output) are those of the root smoothed over this many
+    frames instead, as an authored path's future carries no gait sway (0: the root's own)."""
     if clip.frames < 3:
         return np.zeros((0, INPUT_DIM), np.float32), np.zeros((0, OUTPUT_DIM), np.float32), np.zeros((0, NUM_STYLES))
     styles = clip.styles if clip.styles is not None else np.eye(NUM_STYLES)[np.ones(clip.frames, int)]
-    root, facing = root_trajectory(clip, root_smoothing)
-    root_vel = root_velocity(root)
-    speed = _speed(root)
+    root, facing, pad = _padded_root(clip, root_smoothing, styles)
+    future_pad = _padded_root(clip, future_smoothing, styles)[2] if future_smoothing else pad
     velocities = np.diff(clip.positions, axis=0, prepend=clip.positions[:1]) * FPS
     velocities[0] = velocities[1]
 
-    pad = {"pos": _reflect_pad(root, True), "dir": _reflect_pad(facing, False),
-           "vel": _reflect_pad(root_vel, False), "speed": _reflect_pad(speed, False),
-           "styles": _reflect_pad(styles, False)}
-
     def samples(frames: np.ndarray, count: int, first: int) -> Trajectory:
         """`count` trajectory samples from sample `first` on, relative to the root of `frames`."""
-        idx = frames[:, None] + PAD + SAMPLE_BUFFER_INDICES[first:first + count] - BUFFER_ROOT
+        offsets = SAMPLE_BUFFER_INDICES[first:first + count]
+        idx = frames[:, None] + PAD + offsets - BUFFER_ROOT
+        ahead = offsets > BUFFER_ROOT
+
+        def values(name):
+            now, later = pad[name][idx], future_pad[name][idx]
+            return np.where(ahead.reshape((1, -1) + (1,) * (now.ndim - 2)), later, now)
         here = facing[frames][:, None]
-        return Trajectory(pos=to_local(pad["pos"][idx] - root[frames][:, None], here),
-                          dir=to_local(pad["dir"][idx], here), vel=to_local(pad["vel"][idx], here),
-                          speed=pad["speed"][idx], styles=pad["styles"][idx])
+        return Trajectory(pos=to_local(values("pos") - root[frames][:, None], here),
+                          dir=to_local(values("dir"), here), vel=to_local(values("vel"), here),
+                          speed=values("speed"), styles=values("styles"))
 
     def bones(frames: np.ndarray, root_frames: np.ndarray) -> BoneState:
         """The pose of `frames` relative to the root of `root_frames`."""
@@ -200,7 +216,7 @@ def clip_features(clip: Clip, root_smoothing: float = ROOT_SMOOTHING) -> tuple[n
 
 def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """Every variant of one BVH clip: itself, IK styles, and the mirror images of both."""
-    path, labels_dir, mirror, ik_styles, seed, root_smoothing = args
+    path, labels_dir, mirror, ik_styles, seed, root_smoothing, future_smoothing = args
     from . import bvh, labels
     clip = bvh.read_bvh(path)
     # Heights above the ground under the dog: a few clips stand it on a table or a step,
@@ -215,18 +231,18 @@ def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
         variants += synthesize_styles(clip, clip.styles, np.random.default_rng([seed, zlib.crc32(clip.name.encode())]))
     if mirror:
         variants += [mirror_clip(v) for v in variants]
-    return [(("mirror:" if v.mirrored else "") + (v.source or "mocap"), *clip_features(v, root_smoothing))
-            for v in variants]
+    return [(("mirror:" if v.mirrored else "") + (v.source or "mocap"),
+             *clip_features(v, root_smoothing, future_smoothing)) for v in variants]
 
 
 def build_dataset(bvh_paths, labels_dir=None, mirror: bool = True, ik_styles: bool = True, seed: int = 0,
                   workers: int | None = None, progress: bool = True,
-                  root_smoothing: float = ROOT_SMOOTHING) -> Dataset:
+                  root_smoothing: float = ROOT_SMOOTHING, future_smoothing: float = 0.0) -> Dataset:
     """Prepare X/Y for every clip (in parallel processes); rows keep their clip as `group`."""
     bvh_paths = [Path(p) for p in bvh_paths]
     if not bvh_paths:
         raise DatasetError("There are no BVH clips to build a dataset from.")
-    jobs = [(p, labels_dir, mirror, ik_styles, seed, root_smoothing) for p in bvh_paths]
+    jobs = [(p, labels_dir, mirror, ik_styles, seed, root_smoothing, future_smoothing) for p in bvh_paths]
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     if workers > 1:
         with ProcessPoolExecutor(workers) as pool:
@@ -248,7 +264,7 @@ def build_dataset(bvh_paths, labels_dir=None, mirror: bool = True, ik_styles: bo
     if len(data["X"]) == 0:
         raise DatasetError("The clips are too short to give any training samples.")
     return Dataset(group_names=np.array([p.stem for p in bvh_paths]), source_names=np.array(source_names),
-                   root_smoothing=float(root_smoothing), **data)
+                   root_smoothing=float(root_smoothing), future_smoothing=float(future_smoothing), **data)
 
 
 def _progress(iterable, total: int, enabled: bool):
