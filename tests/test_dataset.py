@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 
 from blender_addon.core import skeleton
-from blender_addon.core.control_signal import ground3, root_matrix, to_world, turn
-from blender_addon.core.features import FPS, decode_input, decode_output
+from blender_addon.core.control_signal import ground3, root_matrix, to_world, turn, yaw_between
+from blender_addon.core.features import FPS, NUM_STYLES, decode_input, decode_output
 from trainer.clip import Clip, mirror_clip, root_trajectory
 from blender_addon.core.features import CONTACT_HEIGHT
-from trainer.dataset import clip_features, contact_labels
+from trainer.dataset import Dataset, FeatureOptions, clip_features, contact_labels
 
 
 def walking_in_a_circle(frames=300, radius=2.0, speed=1.0):
@@ -45,7 +45,7 @@ def test_the_run_time_update_reproduces_the_clip_from_true_outputs(root_smoothin
     """Decoding Y(t) with the engine's own root and pose updates lands on frame t + 1."""
     clip = walking_in_a_circle()
     root, facing = root_trajectory(clip, root_smoothing)
-    _, y, _ = clip_features(clip, root_smoothing)
+    _, y, _ = clip_features(clip, FeatureOptions(root_smoothing=root_smoothing))
     out = decode_output(y.astype(np.float64))
     t = np.arange(1, clip.frames - 1)
     new_root = root[t] + to_world(out.root[:, [0, 2]] / FPS, facing[t])
@@ -73,7 +73,7 @@ def test_a_smoother_root_leaves_the_hips_sway_to_the_bones():
         middle = slice(40, frames - 40)
         assert kept[0] < np.abs(root[middle, 0]).max() / 0.03 < kept[1], smoothing
         assert np.abs(root[[0, -1], 1] - positions[[0, -1], 0, 2]).max() < 1e-3, smoothing  # on the path
-        x, _, _ = clip_features(clip, smoothing)
+        x, _, _ = clip_features(clip, FeatureOptions(root_smoothing=smoothing))
         hips = decode_input(x)[1].pos[:, 0, 0]  # the hips' sideways offset from the root (a frame before)
         assert np.abs(hips[middle]).max() > (0.02 if smoothing > 2 else 0.0)
 
@@ -87,7 +87,7 @@ def test_a_smoother_future_leaves_the_root_the_past_and_the_pose_alone():
     sway = 0.03 * np.sin(2 * np.pi * 2.0 * t)
     clip = Clip("sway", pos[None] + np.stack([sway, np.zeros(frames), 1.5 * t], -1)[:, None],
                 np.repeat(rot[None], frames, 0))
-    (x, y, _), (xs, ys, _) = clip_features(clip), clip_features(clip, future_smoothing=12.0)
+    (x, y, _), (xs, ys, _) = clip_features(clip), clip_features(clip, FeatureOptions(future_smoothing=12.0))
     (traj, bones), (traj_s, bones_s) = decode_input(x), decode_input(xs)
     np.testing.assert_array_equal(traj_s.pos[:, :7], traj.pos[:, :7])
     np.testing.assert_array_equal(bones_s.pos, bones.pos)
@@ -98,6 +98,34 @@ def test_a_smoother_future_leaves_the_root_the_past_and_the_pose_alone():
     assert swaying > 0.04 and smooth < 0.1 * swaying, (swaying, smooth)
     out = decode_output(ys)
     assert np.allclose(traj_s.pos[1:, 6:], out.traj.pos[:-1]) and np.allclose(traj_s.dir[1:, 6:], out.traj.dir[:-1])
+
+
+def test_travel_directions_follow_the_path_not_the_body(tmp_path):
+    """future_directions "travel": the future samples point where the root goes (an authored
+    path's tangent), not where the body faces; standing still they are the facing; the past
+    samples keep the facing; a dataset keeps its options through save and load."""
+    frames, t = 240, np.arange(240) / FPS
+    pos, rot = skeleton.standing_pose()
+    crab = Clip("crab", pos[None] + np.stack([0.5 * t, np.zeros(frames), 1.5 * t], -1)[:, None],
+                np.repeat(rot[None], frames, 0))
+    _, facing = root_trajectory(crab)
+    off_facing = np.degrees(yaw_between(facing[120], np.array([0.5, 1.5]) / np.hypot(0.5, 1.5)))
+    assert abs(off_facing) > 5
+    options = FeatureOptions(future_directions="travel")
+    (x, y, _), (xt, yt, _) = clip_features(crab), clip_features(crab, options)
+    (traj, _), (traj_t, _) = decode_input(x), decode_input(xt)
+    np.testing.assert_allclose(traj_t.dir[:, :7], traj.dir[:, :7])
+    angle = np.degrees(yaw_between(traj.dir[60:-60, 9], traj_t.dir[60:-60, 9]))
+    np.testing.assert_allclose(angle, off_facing, atol=0.5)
+    assert np.allclose(traj_t.dir[1:, 6:], decode_output(yt).traj.dir[:-1])
+    still = Clip("still", np.repeat(pos[None], 60, 0), np.repeat(rot[None], 60, 0))
+    np.testing.assert_allclose(clip_features(still, options)[0], clip_features(still)[0], atol=1e-6)
+
+    data = Dataset(X=xt, Y=yt, styles=np.zeros((len(xt), NUM_STYLES), np.float32), group=np.zeros(len(xt), np.int32),
+                   group_names=np.array(["crab"]), source=np.zeros(len(xt), np.int8), source_names=np.array(["mocap"]),
+                   features=FeatureOptions(root_smoothing=4.0, future_smoothing=12.0, future_directions="travel"))
+    data.save(tmp_path / "crab.npz")
+    assert Dataset.load(tmp_path / "crab.npz").features == data.features
 
 
 def test_speed_is_the_path_length_over_the_next_second():

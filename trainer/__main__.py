@@ -21,6 +21,7 @@ from blender_addon.core.errors import run_command  # noqa: E402
 from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
 from .clip import ROOT_SMOOTHING  # noqa: E402
 from .config import ROLLOUT_FEEDBACK  # noqa: E402
+from .dataset import FUTURE_DIRECTIONS, FeatureOptions  # noqa: E402
 
 MAX_ROOT_SMOOTHING = 60.0  # frames: a second's sigma already smooths a turn away
 
@@ -49,6 +50,24 @@ def _root_smoothing(text: str) -> float:
     return value
 
 
+def _feature_arguments(parser: argparse.ArgumentParser, note: str = "") -> None:
+    """The dataset's feature options (dataset.FeatureOptions), for prepare and evaluate."""
+    parser.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
+                        help="smooth the root (the hips on the ground) over this many frames (Gaussian sigma; "
+                             f"default {ROOT_SMOOTHING:g}, which keeps the hips' sway with the gait){note}")
+    parser.add_argument("--future-smoothing", type=_root_smoothing, default=0.0, metavar="FRAMES",
+                        help="take the trajectory's future samples from the root smoothed over this many frames, "
+                             f"as an authored path's future has no gait sway (default 0: the root's own){note}")
+    parser.add_argument("--future-directions", choices=FUTURE_DIRECTIONS, default="facing",
+                        help="the future samples' directions: the root's facing (default) or its direction of "
+                             f"travel, as an authored path's tangent{note}")
+
+
+def _feature_options(args) -> FeatureOptions:
+    return FeatureOptions(root_smoothing=args.root_smoothing, future_smoothing=args.future_smoothing,
+                          future_directions=args.future_directions)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m trainer", description="Train the MANN wolf from dog mocap.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -66,12 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     prep.add_argument("--no-ik-styles", action="store_true", help="do not synthesise sneak/eat/hydrate")
     prep.add_argument("--workers", type=int, default=None, help="processes (default: one per CPU)")
     prep.add_argument("--seed", type=int, default=0)
-    prep.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
-                      help="smooth the root (the hips on the ground) over this many frames (Gaussian sigma; "
-                           f"default {ROOT_SMOOTHING:g}, which keeps the hips' sway with the gait)")
-    prep.add_argument("--future-smoothing", type=_root_smoothing, default=0.0, metavar="FRAMES",
-                      help="take the trajectory's future samples from the root smoothed over this many frames, "
-                           "as an authored path's future has no gait sway (default 0: the root's own)")
+    _feature_arguments(prep)
 
     tr = sub.add_parser("train", help="train (or resume training) a MANN on a dataset")
     tr.add_argument("dataset")
@@ -94,10 +108,7 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--labels", default="data/labels", help="folder of per-clip label files")
     ev.add_argument("--synthetic", action="store_true",
                     help="also score the IK styles (sneak, eat, hydrate) and mirror images, as in training")
-    ev.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
-                    help="the root's smoothing the model was trained with (prepare --root-smoothing)")
-    ev.add_argument("--future-smoothing", type=_root_smoothing, default=0.0, metavar="FRAMES",
-                    help="the future samples' smoothing the model was trained with (prepare --future-smoothing)")
+    _feature_arguments(ev, " (evaluate: as the model's dataset was prepared)")
     ev.add_argument("--rollout-steps", type=int, default=0, metavar="N",
                     help="also count the paws the model plants in rollouts of N frames from the clips' own "
                          "inputs, against the clips' (e.g. 120; default: none)")
@@ -139,7 +150,7 @@ def _prepare(args, extra) -> None:
     start = time.perf_counter()
     data = build_dataset(list_bvh(args.bvh or default_bvh_dir()), labels_dir=args.labels, mirror=not args.no_mirror,
                          ik_styles=not args.no_ik_styles, seed=args.seed, workers=args.workers,
-                         root_smoothing=args.root_smoothing, future_smoothing=args.future_smoothing)
+                         options=_feature_options(args))
     data.save(args.out)
     sources = {str(n): int((data.source == i).sum()) for i, n in enumerate(data.source_names)}
     print(f"Wrote {args.out}: {len(data.X)} samples from {len(data.group_names)} clips in "
@@ -164,8 +175,7 @@ def _evaluate(args, extra) -> None:
     from .dataset import build_dataset
     from .evaluate import evaluate, rollout_footfalls
     data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=args.synthetic,
-                         ik_styles=args.synthetic, progress=False, root_smoothing=args.root_smoothing,
-                         future_smoothing=args.future_smoothing)
+                         ik_styles=args.synthetic, progress=False, options=_feature_options(args))
     scores = evaluate(args.model, data.X, data.Y, data.styles)
     if args.rollout_steps:
         engine = load_engine(args.model)

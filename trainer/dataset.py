@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import zlib
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from blender_addon.core.features import (BoneState, FPS, NUM_FUTURE_SAMPLES, NUM
                                          ROOT_SAMPLE, SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, BUFFER_ROOT, Trajectory,
                                          encode_input, encode_output, CONTACT_HEIGHT, CONTACT_SPEED, INPUT,
                                          INPUT_DIM, OUTPUT, OUTPUT_DIM)
+from blender_addon.core.rotations import normalize
 from blender_addon.core.skeleton import CONTACT_INDICES
 
 from .clip import ROOT_SMOOTHING, Clip, mirror_clip, root_trajectory, root_velocity
@@ -38,6 +39,22 @@ class DatasetError(MannError):
     """A dataset cannot be built or read."""
 
 
+FUTURE_DIRECTIONS = ("facing", "travel")  # FeatureOptions.future_directions
+TRAVEL_DIRECTION_SPEED = 0.5  # m/s: slower, a "travel" direction leans back toward the facing
+
+
+@dataclass(frozen=True)
+class FeatureOptions:
+    """How a clip's root and trajectory samples are made (`prepare`'s options, kept in the dataset)."""
+    root_smoothing: float = ROOT_SMOOTHING  # frames (Gaussian sigma) of the root's smoothing (clip.root_trajectory)
+    # The future samples (input and output) from the root smoothed over this many frames instead,
+    # as an authored path's future has no gait sway (0: the root's own).
+    future_smoothing: float = 0.0
+    # The future samples' directions: the root's facing, or its direction of travel (as an
+    # authored path's tangent; under TRAVEL_DIRECTION_SPEED blended toward the facing).
+    future_directions: str = "facing"
+
+
 @dataclass
 class Dataset:
     X: np.ndarray            # (N, 516) float32
@@ -47,15 +64,15 @@ class Dataset:
     group_names: np.ndarray  # (C,) str
     source: np.ndarray       # (N,) int8 into source_names
     source_names: np.ndarray
-    root_smoothing: float = ROOT_SMOOTHING  # the root's smoothing (clip.root_trajectory) it was built with
-    future_smoothing: float = 0.0           # ... and its future samples' (clip_features)
+    features: FeatureOptions = field(default_factory=FeatureOptions)  # what it was built with
 
     def save(self, path: str | os.PathLike) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".partial")
+        arrays = {name: value for name, value in self.__dict__.items() if name != "features"}
         with open(tmp, "wb") as f:
-            np.savez(f, **self.__dict__)
+            np.savez(f, **arrays, **asdict(self.features))
         os.replace(tmp, path)
 
     @property
@@ -89,10 +106,8 @@ class Dataset:
                            source=np.asarray(npz["source"]) if "source" in npz.files else np.zeros(n, np.int8),
                            source_names=(np.asarray(npz["source_names"]).astype(str) if "source_names" in npz.files
                                          else np.array(["mocap"])),
-                           root_smoothing=(float(npz["root_smoothing"]) if "root_smoothing" in npz.files
-                                           else ROOT_SMOOTHING),
-                           future_smoothing=(float(npz["future_smoothing"]) if "future_smoothing" in npz.files
-                                             else 0.0))
+                           features=FeatureOptions(**{f.name: type(f.default)(npz[f.name].item())
+                                                      for f in fields(FeatureOptions) if f.name in npz.files}))
         except DatasetError:
             raise
         except Exception as exc:  # not a zip, a truncated file, an object array, ...
@@ -155,26 +170,36 @@ def contact_labels(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     return (low & slow).astype(np.float32)
 
 
-def _padded_root(clip: Clip, smoothing: float, styles: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+def _travel_directions(root: np.ndarray, facing: np.ndarray) -> np.ndarray:
+    """(F, 2) the root's direction of travel, leaning toward its facing below TRAVEL_DIRECTION_SPEED."""
+    velocity = root_velocity(root)
+    speed = np.linalg.norm(velocity, axis=-1, keepdims=True)
+    moving = np.minimum(speed / TRAVEL_DIRECTION_SPEED, 1.0)
+    return normalize((1.0 - moving) * facing + moving * velocity / np.maximum(speed, 1e-9), fallback=(0.0, 1.0))
+
+
+def _padded_root(clip: Clip, smoothing: float, styles: np.ndarray,
+                 directions: str = "facing") -> tuple[np.ndarray, np.ndarray, dict]:
     """The clip's root and facing smoothed over `smoothing` frames, and its trajectory quantities
-    padded by PAD reflected frames at each end."""
+    (directions: FeatureOptions.future_directions) padded by PAD reflected frames at each end."""
     root, facing = root_trajectory(clip, smoothing)
-    return root, facing, {"pos": _reflect_pad(root, True), "dir": _reflect_pad(facing, False),
+    heading = facing if directions == "facing" else _travel_directions(root, facing)
+    return root, facing, {"pos": _reflect_pad(root, True), "dir": _reflect_pad(heading, False),
                           "vel": _reflect_pad(root_velocity(root), False), "speed": _reflect_pad(_speed(root), False),
                           "styles": _reflect_pad(styles, False)}
 
 
-def clip_features(clip: Clip, root_smoothing: float = ROOT_SMOOTHING,
-                  future_smoothing: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """X (T, 516), Y (T, 367) and root styles (T, 9) for frames 1 .. F-2 of a clip, relative to
-    its root smoothed over `root_smoothing` frames (`clip.root_trajectory`). future_smoothing: the
-    trajectory's future samples (input and output) are those of the root smoothed over this many
-    frames instead, as an authored path's future carries no gait sway (0: the root's own)."""
+def clip_features(clip: Clip, options: FeatureOptions = FeatureOptions()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X (T, 516), Y (T, 367) and root styles (T, 9) for frames 1 .. F-2 of a clip, made as
+    `options` say (the root's smoothing; the future samples' root and directions)."""
     if clip.frames < 3:
         return np.zeros((0, INPUT_DIM), np.float32), np.zeros((0, OUTPUT_DIM), np.float32), np.zeros((0, NUM_STYLES))
     styles = clip.styles if clip.styles is not None else np.eye(NUM_STYLES)[np.ones(clip.frames, int)]
-    root, facing, pad = _padded_root(clip, root_smoothing, styles)
-    future_pad = _padded_root(clip, future_smoothing, styles)[2] if future_smoothing else pad
+    root, facing, pad = _padded_root(clip, options.root_smoothing, styles)
+    future_pad = pad
+    if options.future_smoothing or options.future_directions != "facing":
+        future_pad = _padded_root(clip, options.future_smoothing or options.root_smoothing, styles,
+                                  options.future_directions)[2]
     velocities = np.diff(clip.positions, axis=0, prepend=clip.positions[:1]) * FPS
     velocities[0] = velocities[1]
 
@@ -216,7 +241,7 @@ def clip_features(clip: Clip, root_smoothing: float = ROOT_SMOOTHING,
 
 def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """Every variant of one BVH clip: itself, IK styles, and the mirror images of both."""
-    path, labels_dir, mirror, ik_styles, seed, root_smoothing, future_smoothing = args
+    path, labels_dir, mirror, ik_styles, seed, options = args
     from . import bvh, labels
     clip = bvh.read_bvh(path)
     # Heights above the ground under the dog: a few clips stand it on a table or a step,
@@ -232,17 +257,17 @@ def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     if mirror:
         variants += [mirror_clip(v) for v in variants]
     return [(("mirror:" if v.mirrored else "") + (v.source or "mocap"),
-             *clip_features(v, root_smoothing, future_smoothing)) for v in variants]
+             *clip_features(v, options)) for v in variants]
 
 
 def build_dataset(bvh_paths, labels_dir=None, mirror: bool = True, ik_styles: bool = True, seed: int = 0,
                   workers: int | None = None, progress: bool = True,
-                  root_smoothing: float = ROOT_SMOOTHING, future_smoothing: float = 0.0) -> Dataset:
+                  options: FeatureOptions = FeatureOptions()) -> Dataset:
     """Prepare X/Y for every clip (in parallel processes); rows keep their clip as `group`."""
     bvh_paths = [Path(p) for p in bvh_paths]
     if not bvh_paths:
         raise DatasetError("There are no BVH clips to build a dataset from.")
-    jobs = [(p, labels_dir, mirror, ik_styles, seed, root_smoothing, future_smoothing) for p in bvh_paths]
+    jobs = [(p, labels_dir, mirror, ik_styles, seed, options) for p in bvh_paths]
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     if workers > 1:
         with ProcessPoolExecutor(workers) as pool:
@@ -264,7 +289,7 @@ def build_dataset(bvh_paths, labels_dir=None, mirror: bool = True, ik_styles: bo
     if len(data["X"]) == 0:
         raise DatasetError("The clips are too short to give any training samples.")
     return Dataset(group_names=np.array([p.stem for p in bvh_paths]), source_names=np.array(source_names),
-                   root_smoothing=float(root_smoothing), future_smoothing=float(future_smoothing), **data)
+                   features=options, **data)
 
 
 def _progress(iterable, total: int, enabled: bool):
