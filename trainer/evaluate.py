@@ -140,6 +140,7 @@ def rollout_footfalls(run, X: np.ndarray, Y: np.ndarray, continues: np.ndarray, 
     rows = np.concatenate([r for _, r in kept])
     speed = np.hypot(Y[rows, OUTPUT.root.start], Y[rows, OUTPUT.root.start + 2])
     model, data = planted_by_speed(planted, speed), planted_by_speed(data_standing[rows], speed)
-    return {"steps": steps, "feedback": feedback, "rollouts": len(starts), "speed_bins": [float(e) for e in model.edges[:-1]],
+    return {"steps": steps, "feedback": feedback, "rollouts": len(starts),
+            "speed_bins": [float(e) for e in model.edges[:-1]],
             "frames": model.counts.tolist(), "model": json_numbers(model.share), "data": json_numbers(data.share),
             "ratio": json_numbers(model.ratio(data))}
