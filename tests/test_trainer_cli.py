@@ -57,7 +57,8 @@ def test_prepare_then_train_refuses_an_empty_dataset(tmp_path):
         assert npz["X"].shape == (2 * 38, 516) and npz["Y"].shape == (2 * 38, 367)
         data = {k: npz[k] for k in npz.files}
     empty = tmp_path / "empty.npz"
-    np.savez(empty, **{k: (v[:0] if k not in ("group_names", "source_names") else v) for k, v in data.items()})
+    np.savez(empty, **{k: (v[:0] if v.ndim and k not in ("group_names", "source_names") else v)  # not the options
+                       for k, v in data.items()})
     assert_one_sentence(run_trainer("train", empty, "--out", tmp_path / "run"), "no rows")
 
 
