@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 from blender_addon.core.engine import load_engine
+from blender_addon.core.features import INPUT_DIM
 from blender_addon.core.model_files import BUNDLED_MODEL
 from trainer import quality
+from trainer.dataset import clip_features, load_clip
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -135,3 +137,75 @@ def test_the_bundled_model_meets_design_quality(bundled_results, check_id):
     check = bundled_results.check(check_id)
     assert check.passed, (f"{check.id}: {check.target}: measured {quality._fmt(check.measured, check.unit)}, "
                           f"{quality._margin(check)} ({check.detail})")
+
+
+# --- the run-time loop along the clips' own paths ------------------------------------------------
+
+def test_the_input_quantities_cover_every_input_once():
+    columns = np.concatenate([c for _, c in quality._input_groups()])
+    assert np.array_equal(np.sort(columns), np.arange(INPUT_DIM))
+    rng = np.random.default_rng(3)
+    data = rng.normal(0.0, 2.0, (500, INPUT_DIM))
+    gaps = quality.input_gap(data, data)
+    assert set(gaps.values()) == {0.0}
+    # Moving one quantity by one of its stds moves its gap to 1 and no other's.
+    name, future_speed = next((n, c) for n, c in quality._input_groups() if n == "future speed")
+    moved = data.copy()
+    moved[:, future_speed] += data[:, future_speed].std(axis=0)
+    gaps = quality.input_gap(moved, data)
+    assert gaps.pop(name) == pytest.approx(1.0, rel=1e-9) and set(gaps.values()) == {0.0}
+
+
+def test_the_recording_engine_keeps_the_marked_inputs_in_nonzero_order():
+    class Zeros:
+        def run(self, x):
+            return np.zeros((len(x), 1))
+    wanted = np.array([[True, False, True], [False, False, False], [False, True, True]])
+    recorder = quality._RecordingEngine(Zeros(), wanted)
+    inputs = [np.arange(3)[:, None] + 10 * step + np.zeros((3, 2)) for step in range(4)]
+    for x in inputs:
+        recorder.run(x)
+    step, character = np.nonzero(wanted)
+    np.testing.assert_array_equal(np.concatenate(recorder.kept), np.stack([inputs[s][c] for s, c in zip(step, character)]))
+
+
+@pytest.fixture(scope="module")
+def walking_clip():
+    path = quality.mocap_directory() / "D1_009_KAN01_001.bvh"  # 9 s, most of it at a walk or a trot
+    if not path.is_file():
+        pytest.skip(f"the MANN dog mocap is not at {path.parent}")
+    return load_clip(path)
+
+
+def test_a_clips_timeline_passes_its_points_when_the_clip_does(walking_clip):
+    timeline = quality.clip_timeline(walking_clip, every=30)
+    frames = np.arange(0, walking_clip.frames, 30)
+    _, root, _, _ = quality.clip_in_blender(walking_clip)
+    sample = timeline.sample(frames / 60.0)
+    np.testing.assert_allclose(sample.position[:, :2], root[frames], atol=1e-6)
+    np.testing.assert_allclose(sample.position[:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(timeline.styles, walking_clip.styles[frames], atol=1e-6)
+
+
+@pytest.mark.skipif(not BUNDLED_MODEL.exists(), reason="needs the bundled model")
+def test_the_loop_along_a_clips_path(walking_clip):
+    clip = walking_clip
+    x = clip_features(clip)[0]
+    feet = quality.loop_footfalls(load_engine(BUNDLED_MODEL), [clip], [x], every=30)
+    # The loop follows the clip's path and, where it moves, its facing.
+    assert feet["clips"] == 1 and feet["root_gap_m"] < 0.5 and feet["facing_gap_deg"] < 30, feet
+    # The clip's side is the clip's own paws over the scored frames, binned by its speed.
+    f = (clip.frames - 1) // 30 * 30 + 1
+    positions, _, _, speed = quality.clip_in_blender(clip)
+    sites = positions[quality.LOOP_SKIP:f, quality.motion_metrics.PAW_SITES]
+    own = quality.motion_metrics.planted_by_speed(quality.motion_metrics.planted(sites, 60.0, sites[..., 2]),
+                                                  speed[quality.LOOP_SKIP:f])
+    assert feet["frames"] == own.counts.tolist() and sum(feet["frames"]) > 300
+    np.testing.assert_allclose(np.array(feet["data"], float), own.share, equal_nan=True)
+    # The inputs' gaps: the root sample's own position and facing are the root frame's in both; the
+    # loop's styles follow the clip's labels; its own pose is not the clip's.
+    gap = feet["input_gap"]
+    assert gap["root position"] == 0.0 and gap["root direction"] == 0.0
+    assert gap["root styles"] < 0.3 and 0.2 < gap["bone positions"] < 5.0, gap
+    without = quality.loop_footfalls(load_engine(BUNDLED_MODEL), [clip], every=30)
+    assert "input_gap" not in without and without["model"] == feet["model"]

@@ -70,3 +70,10 @@ def test_checkpoint_of_another_layout(tmp_path):
     assert not (tmp_path / "m.onnx").exists()
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert_one_sentence(run_trainer("export", tmp_path / "junk.pt", "--out", tmp_path / "m.onnx"), "junk.pt")
+
+
+def test_evaluate_refuses_a_loop_spacing_below_a_timelines(tmp_path):
+    result = run_trainer("evaluate", "--model", "m.onnx", "--bvh", tmp_path, "--json", tmp_path / "e.json",
+                         "--loop-every", 2)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "--loop-every: must be 0 (none) or between 3 and 600 frames, not 2" in result.stderr

@@ -18,12 +18,17 @@ if sys.argv[1:2] == ["quality"]:
 
 from blender_addon.core.engine import BACKENDS, WEIGHTS, load_engine  # noqa: E402
 from blender_addon.core.errors import run_command  # noqa: E402
+from blender_addon.core.features import FPS  # noqa: E402
 from blender_addon.core.model_files import DEFAULT_WEIGHTS  # noqa: E402
+from blender_addon.core.timeline import TIME_INTERVAL_MIN  # noqa: E402
 from .clip import ROOT_SMOOTHING  # noqa: E402
 from .config import ROLLOUT_FEEDBACK  # noqa: E402
 from .dataset import FUTURE_DIRECTIONS, FeatureOptions  # noqa: E402
+from .quality import LOOP_PATH_EVERY  # noqa: E402
 
 MAX_ROOT_SMOOTHING = 60.0  # frames: a second's sigma already smooths a turn away
+LOOP_EVERY_MIN = round(TIME_INTERVAL_MIN * FPS)  # frames: the shortest time between a timeline's points
+MAX_LOOP_EVERY = 600        # frames: ten seconds between points no longer follows a clip's path
 
 TRAINED_ON = ("the MANN dog motion-capture data (Zhang, Starke, Komura, Saito, SIGGRAPH 2018; University of "
               "Edinburgh): real clips with automatic style labels, IK-synthesised sneak/eat/hydrate, mirrored")
@@ -47,6 +52,14 @@ def _root_smoothing(text: str) -> float:
     value = float(text)
     if not 0 <= value <= MAX_ROOT_SMOOTHING:
         raise argparse.ArgumentTypeError(f"must be between 0 and {MAX_ROOT_SMOOTHING:g} frames, not {text}")
+    return value
+
+
+def _loop_every(text: str) -> int:
+    value = int(text)
+    if not (value == 0 or LOOP_EVERY_MIN <= value <= MAX_LOOP_EVERY):
+        raise argparse.ArgumentTypeError(f"must be 0 (none) or between {LOOP_EVERY_MIN} and {MAX_LOOP_EVERY} frames, "
+                                         f"not {text}")
     return value
 
 
@@ -115,6 +128,10 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--rollout-feedback", choices=ROLLOUT_FEEDBACK, default="pose_step",
                     help="the pose those rollouts feed back: as the run-time pose step moves the bones "
                          "(pose_step, the default) or the model's prediction as it is")
+    ev.add_argument("--loop-every", type=_loop_every, default=0, metavar="FRAMES",
+                    help="also count the paws the model plants in the run-time loop along each clip's own path "
+                         "(a control point every FRAMES frames, the clip's styles), against the clips', and how "
+                         f"far the loop's inputs lie from the clips' (e.g. {LOOP_PATH_EVERY}; default: none)")
 
     qual = sub.add_parser("quality", help="run the motion-quality suite against DESIGN.md's targets and write a "
                                           "report with plots (needs matplotlib)")
@@ -172,27 +189,45 @@ def _export(args, extra) -> None:
 
 def _evaluate(args, extra) -> None:
     from .bvh import list_bvh
-    from .dataset import build_dataset
+    from .dataset import build_dataset, load_clip
     from .evaluate import evaluate, rollout_footfalls
+    from .quality import loop_footfalls
     data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=args.synthetic,
                          ik_styles=args.synthetic, progress=False, options=_feature_options(args))
     scores = evaluate(args.model, data.X, data.Y, data.styles)
-    if args.rollout_steps:
+    if args.rollout_steps or args.loop_every:
         engine = load_engine(args.model)
+    if args.rollout_steps:
         scores["rollout_footfalls"] = rollout_footfalls(engine.run, data.X, data.Y, data.continues(),
                                                         args.rollout_steps, feedback=args.rollout_feedback)
+    if args.loop_every:
+        clips = [load_clip(p, args.labels) for p in list_bvh(args.bvh)]
+        mocap = data.source == list(data.source_names).index("mocap")
+        rows = [data.X[mocap & (data.group == g)] for g in range(len(clips))]
+        scores["loop_footfalls"] = loop_footfalls(engine, clips, rows, every=args.loop_every)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(scores, indent=2))
     o = scores["overall"]
     print(f"{o['frames']} frames: model nMSE {o['model_nmse']:.4f}, baseline {o['baseline_nmse']:.4f} -> {args.json}")
     if args.rollout_steps:
         feet = scores["rollout_footfalls"]
-        for lo, hi, frames, ratio in zip(feet["speed_bins"], feet["speed_bins"][1:] + [None], feet["frames"],
-                                         feet["ratio"]):
-            shown = " / ".join("-" if r is None else f"{r:.2f}" for r in ratio)
-            print(f"rollouts of {feet['steps']} frames ({feet['feedback']} fed back), root "
-                  f"{lo:g}{f'-{hi:g}' if hi else '+'} m/s ({frames} frames): the model plants each paw {shown} "
-                  "times as often as the clips")
+        _print_footfalls(f"rollouts of {feet['steps']} frames ({feet['feedback']} fed back)", feet)
+    if args.loop_every:
+        feet = scores["loop_footfalls"]
+        _print_footfalls(f"the loop along the clips' paths (a point every {feet['every']} frames)", feet)
+        print(f"the loop's root from the clips': {feet['root_gap_m']:.2f} m, facing {feet['facing_gap_deg']:.0f} deg "
+              "(means)")
+        if "input_gap" in feet:
+            print("the loop's inputs from the clips' at walk and trot speeds (RMS in stds): " +
+                  ", ".join(f"{name} {gap:.2f}" for name, gap in feet["input_gap"].items()))
+
+
+def _print_footfalls(where: str, feet: dict) -> None:
+    for lo, hi, frames, ratio in zip(feet["speed_bins"], feet["speed_bins"][1:] + [None], feet["frames"],
+                                     feet["ratio"]):
+        shown = " / ".join("-" if r is None else f"{r:.2f}" for r in ratio)
+        print(f"{where}, root {lo:g}{f'-{hi:g}' if hi else '+'} m/s ({frames} frames): the model plants each paw "
+              f"{shown} times as often as the clips")
 
 
 def _quality(args, extra) -> None:

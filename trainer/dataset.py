@@ -30,6 +30,7 @@ from blender_addon.core.features import (BoneState, FPS, NUM_FUTURE_SAMPLES, NUM
 from blender_addon.core.rotations import normalize
 from blender_addon.core.skeleton import CONTACT_INDICES
 
+from . import bvh, labels
 from .clip import ROOT_SMOOTHING, Clip, mirror_clip, root_trajectory, root_velocity
 
 PAD = BUFFER_ROOT       # frames of reflected trajectory beyond each end
@@ -239,17 +240,28 @@ def clip_features(clip: Clip, options: FeatureOptions = FeatureOptions()) -> tup
     return x, encode_output(out), styles[t].astype(np.float32)
 
 
+def read_grounded(path: str | os.PathLike) -> Clip:
+    """A BVH clip with its heights above the ground under the dog: a few clips stand it on a
+    table or a step, and the network only ever sees flat ground."""
+    clip = bvh.read_bvh(path)
+    clip.positions = clip.positions.copy()
+    clip.positions[..., 1] -= labels.style_features(clip).ground[:, None]
+    return clip
+
+
+def load_clip(path: str | os.PathLike, labels_dir=None) -> Clip:
+    """A BVH clip as training sees it (`read_grounded`), with its style labels (from
+    `labels_dir`'s files, else the automatic ones)."""
+    clip = read_grounded(path)
+    clip = clip.with_styles(labels.load_or_create_labels(clip, labels_dir) if labels_dir else labels.auto_label(clip))
+    clip.source = "mocap"
+    return clip
+
+
 def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """Every variant of one BVH clip: itself, IK styles, and the mirror images of both."""
     path, labels_dir, mirror, ik_styles, seed, options = args
-    from . import bvh, labels
-    clip = bvh.read_bvh(path)
-    # Heights above the ground under the dog: a few clips stand it on a table or a step,
-    # and the network only ever sees flat ground.
-    clip.positions = clip.positions.copy()
-    clip.positions[..., 1] -= labels.style_features(clip).ground[:, None]
-    clip = clip.with_styles(labels.load_or_create_labels(clip, labels_dir) if labels_dir else labels.auto_label(clip))
-    clip.source = "mocap"
+    clip = load_clip(path, labels_dir)
     variants = [clip]
     if ik_styles:
         from .ik_styles import synthesize_styles

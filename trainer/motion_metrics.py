@@ -87,10 +87,14 @@ def _turning(direction_xy: np.ndarray, fps: float) -> np.ndarray:
     return np.degrees(rate)
 
 
+def root_facing(motion) -> np.ndarray:
+    """(F, 2) the root's forward direction on the ground (Blender x, y)."""
+    return (matrix_from_quat(motion.root_rotation) @ FORWARD)[:, :2]
+
+
 def root_turning_speed(motion, smoothing: float = TURN_SMOOTHING) -> np.ndarray:
     """(F,) how fast the root turns (deg/s), from its facing smoothed over `smoothing` s."""
-    forward = (matrix_from_quat(motion.root_rotation) @ FORWARD)[:, :2]
-    return _turning(_smooth(forward, smoothing * motion.fps), motion.fps)
+    return _turning(_smooth(root_facing(motion), smoothing * motion.fps), motion.fps)
 
 
 def authored_turning_speed(timeline, times: np.ndarray, fps: float, smoothing: float = TURN_SMOOTHING) -> np.ndarray:

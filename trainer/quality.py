@@ -26,14 +26,17 @@ import numpy as np
 from blender_addon.core import axes, skeleton
 from blender_addon.core.control_signal import DEFAULT_CONTROL, DEFAULT_CORRECTION
 from blender_addon.core.errors import MannError, ModelError
-from blender_addon.core.features import FPS, NUM_STYLES, STYLE_INDEX
+from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, NUM_SAMPLES, NUM_STYLES, ROOT_SAMPLE, STYLE_INDEX,
+                                         TRAJ_IN_WIDTH)
 from blender_addon.core.postprocess import post_process_motion
 from blender_addon.core.rollout import synthesize
 from blender_addon.core.rotations import matrix_from_quat
 from blender_addon.core.timeline import Timeline
 
-from . import bvh, labels, motion_metrics
+from . import motion_metrics
 from .clip import root_trajectory
+from .config import MIN_STD
+from .dataset import read_grounded
 
 # DESIGN.md "Quality" targets.
 PATH_DEVIATION_TARGET = 0.09   # m, mean on curved paths (the thesis's figure) ...
@@ -411,13 +414,7 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
     frames = sliding_sum = jitter_sum = jitter_frames = 0.0
     parts, planted = [], []
     for f in files:
-        clip = bvh.read_bvh(f)
-        positions = clip.positions - labels.style_features(clip).ground[:, None, None] * np.array([0.0, 1.0, 0.0])
-        positions = axes.to_blender(positions)
-        root, facing = root_trajectory(clip)
-        root_b, facing_b = axes.ground_to_blender(root), axes.ground_to_blender(facing)
-        speed = np.linalg.norm(np.diff(root_b, axis=0), axis=-1) * FPS
-        speed = np.concatenate([speed[:1], speed])
+        positions, _, facing_b, speed = clip_in_blender(read_grounded(f))
         sites = positions[:, motion_metrics.PAW_SITES]
         summed = motion_metrics.sliding(sites, FPS, sites[..., 2]).sum(axis=1)
         moving = speed > motion_metrics.LOCOMOTION_SPEED
@@ -442,6 +439,127 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(reference))
     return reference
+
+
+def clip_in_blender(clip) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A clip's joint positions (F, 27, 3), root (F, 2) and facing (F, 2) in Blender
+    coordinates, and its root's speed (F,) in m/s (backward differences, frame 0 copies frame 1)."""
+    root, facing = root_trajectory(clip)
+    root_b = axes.ground_to_blender(root)
+    speed = np.linalg.norm(np.diff(root_b, axis=0), axis=-1) * FPS
+    return axes.to_blender(clip.positions), root_b, axes.ground_to_blender(facing), np.concatenate([speed[:1], speed])
+
+
+# --- the run-time loop along the clips' own paths ------------------------------------------------
+
+LOOP_PATH_EVERY = 30  # frames between the control points of a clip's path: an animator's spacing, not the gait's
+LOOP_SKIP = FPS       # frames left out at the start, while the loop leaves its standing pose
+# m/s of the clip's root: the walk and trot bins of the issue's goals, where the loop's inputs are compared.
+GAIT_SPEEDS = (motion_metrics.SPEED_BINS[min(motion_metrics.GAIT_BINS.values())],
+               motion_metrics.SPEED_BINS[max(motion_metrics.GAIT_BINS.values()) + 1])
+
+
+def clip_timeline(clip, every: int = LOOP_PATH_EVERY) -> Timeline:
+    """A (grounded, labelled) clip's root path as an authored timeline: a control point every
+    `every` frames on the ground with the clip's styles there, reached when the clip reaches it."""
+    frames = np.arange(0, clip.frames, every)
+    root = clip_in_blender(clip)[1][frames]
+    return Timeline(np.column_stack([root, np.zeros(len(frames))]), styles=clip.styles[frames],
+                    time_interval=every / FPS)
+
+
+def _complex(xy: np.ndarray) -> np.ndarray:
+    """Ground vectors (..., 2) as complex numbers x + iy."""
+    return xy[..., 0] + 1j * xy[..., 1]
+
+
+class _RecordingEngine:
+    """An engine whose `run` also keeps the inputs that `wanted` (steps, characters) marks: the
+    loop's, step by step, in the order of np.nonzero(wanted)."""
+
+    def __init__(self, engine, wanted: np.ndarray):
+        self.engine, self.wanted, self.kept = engine, wanted, []
+
+    def run(self, x: np.ndarray) -> np.ndarray:
+        if len(self.kept) < len(self.wanted):
+            self.kept.append(x[self.wanted[len(self.kept)]])
+        return self.engine.run(x)
+
+
+def _input_groups() -> list[tuple[str, np.ndarray]]:
+    """The network input's quantities as (name, columns): each trajectory quantity of the past,
+    root and future samples, then each bone quantity."""
+    quantities = (("position", slice(0, 2)), ("direction", slice(2, 4)), ("velocity", slice(4, 6)),
+                  ("speed", slice(6, 7)), ("styles", slice(7, TRAJ_IN_WIDTH)))
+    parts = (("past", range(ROOT_SAMPLE)), ("root", [ROOT_SAMPLE]), ("future", range(ROOT_SAMPLE + 1, NUM_SAMPLES)))
+    groups = [(f"{part} {name}", np.concatenate([INPUT.traj.start + s * TRAJ_IN_WIDTH + np.arange(TRAJ_IN_WIDTH)[q]
+                                                  for s in samples]))
+              for part, samples in parts for name, q in quantities]
+    bone_columns = INPUT.bones.start + np.arange(skeleton.NUM_BONES)[:, None] * BONE_WIDTH
+    return groups + [(f"bone {name}", (bone_columns + np.arange(first, first + 3)).ravel())
+                     for name, first in (("positions", 0), ("forward", 3), ("up", 6), ("velocities", 9))]
+
+
+def input_gap(loop: np.ndarray, data: np.ndarray) -> dict[str, float]:
+    """How far inputs (N, 516) lie from the data's of the same frames, per input quantity
+    (`_input_groups`): the root mean square of the difference over the frames and the quantity's
+    columns, in units of its pooled std over `data` (0 where the data holds it constant)."""
+    gaps = {}
+    for name, columns in _input_groups():
+        spread = float(np.sqrt(data[:, columns].var(axis=0).mean()))
+        rms = float(np.sqrt(np.mean((loop[:, columns] - data[:, columns]) ** 2)))
+        gaps[name] = rms / spread if spread > MIN_STD else 0.0 if rms <= MIN_STD else math.inf
+    return gaps
+
+
+def loop_footfalls(engine, clips, rows: list[np.ndarray] | None = None, every: int = LOOP_PATH_EVERY,
+                   control: float = DEFAULT_CONTROL, correction: float = DEFAULT_CORRECTION) -> dict:
+    """How often the paws stand in the run-time loop (`synthesize`, no post-processing) along each
+    clip's own path (`clip_timeline`), against the clip's own paws at the same frames, binned by
+    the clip's root speed: the loop's footfalls on real paths at real speeds, next to the
+    rollouts' (`evaluate.rollout_footfalls`) on the same clips. Also how far the loop's root
+    stays from the clip's. rows: each clip's dataset inputs (`dataset.clip_features`, row i is
+    frame i + 1); given, the result also says how far the loop's inputs lie from them at walk and
+    trot speeds (GAIT_SPEEDS, `input_gap`). The root's gaps are means over the frames where the clip's
+    root moves (faster than LOCOMOTION_SPEED)."""
+    timelines = [clip_timeline(c, every) for c in clips]
+    # The frames each character's loop has (after its path it stands, as the longest path goes on).
+    frames = [min(round(t.duration * FPS) + 1, c.frames) for t, c in zip(timelines, clips)]
+    speeds = [clip_in_blender(c)[3] for c in clips]
+    wanted = None
+    if rows is not None:  # the loop's input entering step k against the clip's row of frame k
+        wanted = np.zeros((max(frames), len(clips)), bool)
+        for b, (f, speed, x) in enumerate(zip(frames, speeds, rows)):
+            k = np.arange(LOOP_SKIP, min(f - 1, len(x) + 1))  # the loop steps into frames 1 .. f - 1
+            wanted[k, b] = (speed[k] >= GAIT_SPEEDS[0]) & (speed[k] < GAIT_SPEEDS[1])
+        engine = _RecordingEngine(engine, wanted)
+    motions = synthesize(engine, timelines, fps=FPS, control=control, correction=correction, post_process=False)
+    loop, data, apart = [], [], []
+    for clip, motion, f, speed in zip(clips, motions, frames, speeds):
+        positions, root, facing, _ = clip_in_blender(clip)
+        sites = motion.positions[:f, motion_metrics.PAW_SITES]
+        heights = motion_metrics.heights_above_ground(sites, motion.root_position[:f])
+        loop.append(motion_metrics.planted(sites, FPS, heights)[LOOP_SKIP:])
+        clip_sites = positions[:f, motion_metrics.PAW_SITES]
+        data.append(motion_metrics.planted(clip_sites, FPS, clip_sites[..., 2])[LOOP_SKIP:])
+        # Where the clip moves: standing, an authored path says nothing of where to face.
+        moving = LOOP_SKIP + np.flatnonzero(speed[LOOP_SKIP:f] > motion_metrics.LOCOMOTION_SPEED)
+        turn = _complex(motion_metrics.root_facing(motion)[moving]) / _complex(facing[moving])
+        apart.append(np.column_stack([np.linalg.norm(motion.root_position[moving, :2] - root[moving], axis=-1),
+                                      np.degrees(np.abs(np.angle(turn)))]))
+    speed = np.concatenate([s[LOOP_SKIP:f] for s, f in zip(speeds, frames)])
+    model = motion_metrics.planted_by_speed(np.concatenate(loop), speed)
+    clip_share = motion_metrics.planted_by_speed(np.concatenate(data), speed)
+    root_gap, facing_gap = np.concatenate(apart).mean(axis=0)
+    result = {"every": every, "control": control, "correction": correction, "clips": len(clips),
+              "root_gap_m": float(root_gap), "facing_gap_deg": float(facing_gap),
+              "speed_bins": [float(e) for e in model.edges[:-1]], "frames": model.counts.tolist(),
+              "model": motion_metrics.json_numbers(model.share), "data": motion_metrics.json_numbers(clip_share.share),
+              "ratio": motion_metrics.json_numbers(model.ratio(clip_share))}
+    if wanted is not None and wanted.any():
+        k, b = np.nonzero(wanted)
+        result["input_gap"] = input_gap(np.concatenate(engine.kept), np.stack([rows[i][j - 1] for j, i in zip(k, b)]))
+    return result
 
 
 # --- the report --------------------------------------------------------------------------------
