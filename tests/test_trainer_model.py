@@ -14,8 +14,8 @@ torch = pytest.importorskip("torch")
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
 from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, FPS,  # noqa: E402
-                                         INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE,
-                                         STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
+                                         INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES, OUTPUT, OUTPUT_DIM,
+                                         ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
                                          output_quantities)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
@@ -35,7 +35,7 @@ from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
 from trainer.motion_metrics import PLANTED_SPEED  # noqa: E402
 from trainer.train import (STANCE_POSITION_UNIT, arrival_motion, carry_matrix, fed_back_input,  # noqa: E402
                            load_checkpoint, model_from_checkpoint, normalisation, slide_error, stance_error,
-                           stance_targets, train)
+                           stance_targets, train, trajectory_offset)
 from test_dataset import walking_in_a_circle  # noqa: E402
 
 GROUPS = 6
@@ -760,3 +760,20 @@ def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas(feedback):
     with pytest.raises(DatasetError) as error:
         rollout_footfalls(clip_itself, x, y, continues, len(y) + 1, feedback=feedback)
     assert one_sentence(error.value)
+
+
+def test_trajectory_noise_offsets_only_the_paths_samples(tmp_path):
+    torch.manual_seed(0)
+    offset = trajectory_offset(4000, 0.5, torch.device("cpu")).numpy()
+    samples = offset[:, INPUT.traj].reshape(len(offset), NUM_SAMPLES, TRAJ_IN_WIDTH)
+    assert np.all(offset[:, INPUT.bones] == 0) and np.all(samples[..., TRAJ_IN_WIDTH - NUM_STYLES:] == 0)
+    assert samples[..., :TRAJ_IN_WIDTH - NUM_STYLES].std() == pytest.approx(0.5, rel=0.02)
+    assert not trajectory_offset(3, 0.0, torch.device("cpu")).any()
+    with pytest.raises(ConfigError, match="trajectory_noise must not be negative"):
+        tiny_config(trajectory_noise=-0.1)
+    # In rollouts: it trains, and it is a different training from the one without.
+    dataset = write_sequence_dataset(tmp_path / "seq.npz")
+    runs = {noise: train(tiny_config(rollout_steps=4, trajectory_noise=noise, epochs=2, carry_forward=0.9), dataset,
+                         tmp_path / f"noise{noise}", resume=False) for noise in (0.0, 0.3)}
+    assert all(math.isfinite(r["val_loss"]) for r in runs.values())
+    assert runs[0.3]["val_loss"] != runs[0.0]["val_loss"]

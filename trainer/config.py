@@ -65,6 +65,10 @@ class TrainConfig:
     # included: a model that carries its input forward then learns to pull a drifted
     # state back instead of copying it, as its own rollouts never see clean inputs.
     input_noise: float = 0.0
+    # Gaussian noise (in units of each input's std) on the trajectory inputs of every rollout
+    # step, drawn once per rollout window: a lasting offset such as an authored path's from the
+    # dog's own, so that the pose, not the trajectory's fine detail, carries the gait.
+    trajectory_noise: float = 0.0
     # Train on short rollouts of this many consecutive frames of a clip: after the first, each
     # step's input pose is the network's own prediction (not the mocap's), and the loss
     # back-propagates through the steps, so the model learns to correct its own drift, as it
@@ -136,6 +140,7 @@ class TrainConfig:
             need(name in quantities, f"loss_weights can name only {', '.join(sorted(quantities))}, not '{name}'.")
             need(value >= 0, f"loss_weights {name} must not be negative, not {value}.")
         need(self.input_noise >= 0, f"input_noise must not be negative, not {self.input_noise}.")
+        need(self.trajectory_noise >= 0, f"trajectory_noise must not be negative, not {self.trajectory_noise}.")
         need(1 <= self.rollout_steps <= self.batch_size,
              f"rollout_steps must be between 1 and batch_size ({self.batch_size}), not {self.rollout_steps}.")
         need(self.rollout_feedback in ROLLOUT_FEEDBACK,

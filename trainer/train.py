@@ -31,9 +31,9 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from blender_addon.core.errors import MannError
-from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_BONES, NUM_STYLES, OUTPUT,
-                                         OUTPUT_DIM, STYLE_NAMES, carry_forward_matrix, contact_carry_matrix,
-                                         input_contacts, output_quantities)
+from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES,
+                                         OUTPUT, OUTPUT_DIM, STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
+                                         contact_carry_matrix, input_contacts, output_quantities)
 from blender_addon.core.mann_model import NUM_LAYERS, read_mann_weights
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError, rollout_starts
@@ -348,6 +348,21 @@ def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, predictio
 
 # --------------------------------------------------------------------------- training
 
+# The trajectory samples' positions, directions, velocities and speeds (not their styles).
+_PATH_INPUTS = torch.from_numpy(INPUT.traj.start + np.add.outer(np.arange(NUM_SAMPLES) * TRAJ_IN_WIDTH,
+                                                                 np.arange(TRAJ_IN_WIDTH - NUM_STYLES)).ravel())
+
+
+def trajectory_offset(n: int, noise: float, device: torch.device) -> torch.Tensor:
+    """(n, INPUT_DIM) normalised offsets for n rollout windows: Gaussian of std `noise` on the
+    trajectory samples' positions, directions, velocities and speeds, 0 on their styles and the
+    pose (TrainConfig.trajectory_noise)."""
+    offset = torch.zeros(n, INPUT_DIM, device=device)
+    if noise > 0:
+        offset[:, _PATH_INPUTS] = noise * torch.randn(n, len(_PATH_INPUTS), device=device)
+    return offset
+
+
 def make_optimiser(model: MANN, config: TrainConfig, batches_per_epoch: int):
     decay = config.weight_decay
     if config.weight_decay_normalised:
@@ -517,8 +532,10 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             x = x_train[rows]
             if config.input_noise > 0:
                 x = x + config.input_noise * torch.randn_like(x)
+            offset = trajectory_offset(len(rows), config.trajectory_noise, device)
+            x = x + offset
             prediction = net(x)
-            target = moved_target(rows, x) if config.input_noise > 0 else y_train[rows]
+            target = moved_target(rows, x) if config.input_noise > 0 or config.trajectory_noise > 0 else y_train[rows]
             loss = scaled_mse(prediction, target, train_loss_scale)
             for step in range(config.rollout_steps):
                 # The root motion from the input's root to the prediction's: the data's at the first
@@ -526,7 +543,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 # time. Detached: trained through it, the root followed the paws off the paths.
                 if step:
                     rows = rows + 1
-                    x = fed_back_input(model, x_train[rows], x, prediction, raw,
+                    x = fed_back_input(model, x_train[rows] + offset, x, prediction, raw,
                                        motion if config.rollout_feedback == "pose_step" else None)
                     motion = raw[:, OUTPUT.root].detach() if uses_motion else None
                     prediction = net(x)
