@@ -35,7 +35,7 @@ from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
 from trainer.motion_metrics import PLANTED_SPEED  # noqa: E402
 from trainer.train import (STANCE_POSITION_UNIT, arrival_motion, carry_matrix, fed_back_input,  # noqa: E402
                            load_checkpoint, model_from_checkpoint, normalisation, slide_error, stance_error,
-                           stance_targets, train, trajectory_offset)
+                           stance_targets, train, trajectory_offset, _FUTURE_FOLLOWS)
 from test_dataset import walking_in_a_circle  # noqa: E402
 
 GROUPS = 6
@@ -769,6 +769,14 @@ def test_trajectory_noise_offsets_only_the_paths_samples(tmp_path):
     assert np.all(offset[:, INPUT.bones] == 0) and np.all(samples[..., TRAJ_IN_WIDTH - NUM_STYLES:] == 0)
     assert samples[..., :TRAJ_IN_WIDTH - NUM_STYLES].std() == pytest.approx(0.5, rel=0.02)
     assert not trajectory_offset(3, 0.0, torch.device("cpu")).any()
+    # The predicted future follows the offset one: an input future sample's move is its output
+    # sample's; the root sample (the root frame's own) and everything else stay.
+    shift = np.zeros(INPUT_DIM, np.float32)
+    shift[INPUT.traj.start + (ROOT_SAMPLE + 2) * TRAJ_IN_WIDTH + np.arange(6)] = [1, 2, 3, 4, 5, 6]
+    shift[INPUT.traj.start + ROOT_SAMPLE * TRAJ_IN_WIDTH + 4] = 7.0  # the root sample's velocity
+    moved = shift @ _FUTURE_FOLLOWS
+    np.testing.assert_array_equal(moved[OUTPUT.traj.start + 2 * 6 + np.arange(6)], [1, 2, 3, 4, 5, 6])
+    assert moved.sum() == 21.0
     with pytest.raises(ConfigError, match="trajectory_noise must not be negative"):
         tiny_config(trajectory_noise=-0.1)
     # In rollouts: it trains, and it is a different training from the one without.

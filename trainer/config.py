@@ -67,7 +67,9 @@ class TrainConfig:
     input_noise: float = 0.0
     # Gaussian noise (in units of each input's std) on the trajectory inputs of every rollout
     # step, drawn once per rollout window: a lasting offset such as an authored path's from the
-    # dog's own, so that the pose, not the trajectory's fine detail, carries the gait.
+    # dog's own, so that the pose, not the trajectory's fine detail, carries the gait. The
+    # predicted future follows the offset future (as the loop's follows the authored path); the
+    # pose's targets stay the data's.
     trajectory_noise: float = 0.0
     # Train on short rollouts of this many consecutive frames of a clip: after the first, each
     # step's input pose is the network's own prediction (not the mocap's), and the loss

@@ -32,8 +32,9 @@ from tqdm import tqdm
 
 from blender_addon.core.errors import MannError
 from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES,
-                                         OUTPUT, OUTPUT_DIM, STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
-                                         contact_carry_matrix, input_contacts, output_quantities)
+                                         OUTPUT, OUTPUT_DIM, ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH,
+                                         carry_forward_matrix, contact_carry_matrix, input_contacts,
+                                         output_quantities)
 from blender_addon.core.mann_model import NUM_LAYERS, read_mann_weights
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError, rollout_starts
@@ -353,6 +354,17 @@ _PATH_INPUTS = torch.from_numpy(INPUT.traj.start + np.add.outer(np.arange(NUM_SA
                                                                  np.arange(TRAJ_IN_WIDTH - NUM_STYLES)).ravel())
 
 
+def _future_follows() -> np.ndarray:
+    """(516, 367) the input's future samples (+1/6 .. +5/6 s) onto the output's: the carry-forward
+    copy of the trajectory without the root sample, which is the root frame's own in both."""
+    follows = carry_forward_matrix(("traj",))
+    follows[INPUT.traj.start + ROOT_SAMPLE * TRAJ_IN_WIDTH + np.arange(TRAJ_IN_WIDTH)] = 0.0
+    return follows
+
+
+_FUTURE_FOLLOWS = _future_follows()
+
+
 def trajectory_offset(n: int, noise: float, device: torch.device) -> torch.Tensor:
     """(n, INPUT_DIM) normalised offsets for n rollout windows: Gaussian of std `noise` on the
     trajectory samples' positions, directions, velocities and speeds, 0 on their styles and the
@@ -498,10 +510,15 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     # How normalised input noise moves the normalised target through the carry-forward skip.
     noise_to_target = torch.from_numpy(stats["x_std"][:, None] * carry / stats["y_std"][None, :]).to(device)
 
-    def moved_target(rows, x):
+    # How a trajectory offset moves the normalised target: the future samples follow the input's,
+    # as the loop's future follows the authored path (the pose's targets stay the data's).
+    offset_to_target = torch.from_numpy(stats["x_std"][:, None] * _FUTURE_FOLLOWS / stats["y_std"][None, :]).to(device)
+
+    def moved_target(rows, x, offset=None):
         """The data's target, moved through the carry-forward skip by how far x (noisy, or fed
-        back) is from the data's input."""
-        return y_train[rows] - (x - x_train[rows]) @ noise_to_target
+        back) is from the data's input, and its future samples by the trajectory `offset`."""
+        target = y_train[rows] - (x - x_train[rows]) @ noise_to_target
+        return target if offset is None else target + offset @ offset_to_target
     dataset_info = {"rows": data.rows, "groups": data.group_names.tolist()}
     del data, targets  # the raw arrays are no longer needed
 
@@ -532,10 +549,12 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             x = x_train[rows]
             if config.input_noise > 0:
                 x = x + config.input_noise * torch.randn_like(x)
-            offset = trajectory_offset(len(rows), config.trajectory_noise, device)
-            x = x + offset
+            offset = trajectory_offset(len(rows), config.trajectory_noise, device) if config.trajectory_noise else None
+            if offset is not None:
+                x = x + offset
             prediction = net(x)
-            target = moved_target(rows, x) if config.input_noise > 0 or config.trajectory_noise > 0 else y_train[rows]
+            target = (moved_target(rows, x, offset) if config.input_noise > 0 or offset is not None else
+                      y_train[rows])
             loss = scaled_mse(prediction, target, train_loss_scale)
             for step in range(config.rollout_steps):
                 # The root motion from the input's root to the prediction's: the data's at the first
@@ -543,11 +562,11 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 # time. Detached: trained through it, the root followed the paws off the paths.
                 if step:
                     rows = rows + 1
-                    x = fed_back_input(model, x_train[rows] + offset, x, prediction, raw,
-                                       motion if config.rollout_feedback == "pose_step" else None)
+                    x = fed_back_input(model, x_train[rows] if offset is None else x_train[rows] + offset, x,
+                                       prediction, raw, motion if config.rollout_feedback == "pose_step" else None)
                     motion = raw[:, OUTPUT.root].detach() if uses_motion else None
                     prediction = net(x)
-                    loss = loss + scaled_mse(prediction, moved_target(rows, x), train_loss_scale)
+                    loss = loss + scaled_mse(prediction, moved_target(rows, x, offset), train_loss_scale)
                 else:
                     motion = arrival[rows] if uses_motion else None
                 x_raw = x * model.x_std + model.x_mean
