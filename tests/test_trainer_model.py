@@ -767,7 +767,10 @@ def test_trajectory_noise_offsets_only_the_paths_samples(tmp_path):
     offset = trajectory_offset(4000, 0.5, torch.device("cpu")).numpy()
     samples = offset[:, INPUT.traj].reshape(len(offset), NUM_SAMPLES, TRAJ_IN_WIDTH)
     assert np.all(offset[:, INPUT.bones] == 0) and np.all(samples[..., TRAJ_IN_WIDTH - NUM_STYLES:] == 0)
-    assert samples[..., :TRAJ_IN_WIDTH - NUM_STYLES].std() == pytest.approx(0.5, rel=0.02)
+    assert np.all(samples[:, ROOT_SAMPLE, :4] == 0)  # the root frame's own position and direction
+    path = np.delete(samples[..., :TRAJ_IN_WIDTH - NUM_STYLES].reshape(len(offset), -1),
+                     ROOT_SAMPLE * (TRAJ_IN_WIDTH - NUM_STYLES) + np.arange(4), axis=1)
+    assert path.std() == pytest.approx(0.5, rel=0.02) and np.all(path != 0)
     assert not trajectory_offset(3, 0.0, torch.device("cpu")).any()
     # The predicted future follows the offset one: an input future sample's move is its output
     # sample's; the root sample (the root frame's own) and everything else stay.

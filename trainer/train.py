@@ -349,9 +349,11 @@ def fed_back_input(model: MANN, x_next: torch.Tensor, x: torch.Tensor, predictio
 
 # --------------------------------------------------------------------------- training
 
-# The trajectory samples' positions, directions, velocities and speeds (not their styles).
-_PATH_INPUTS = torch.from_numpy(INPUT.traj.start + np.add.outer(np.arange(NUM_SAMPLES) * TRAJ_IN_WIDTH,
-                                                                 np.arange(TRAJ_IN_WIDTH - NUM_STYLES)).ravel())
+# The trajectory samples' positions, directions, velocities and speeds (not their styles), but
+# the root sample's position and direction: the root frame's own, 0 and straight ahead always.
+_PATH_INPUTS = torch.from_numpy(np.setdiff1d(
+    INPUT.traj.start + np.add.outer(np.arange(NUM_SAMPLES) * TRAJ_IN_WIDTH, np.arange(TRAJ_IN_WIDTH - NUM_STYLES)),
+    INPUT.traj.start + ROOT_SAMPLE * TRAJ_IN_WIDTH + np.arange(4)))
 
 
 def _future_follows() -> np.ndarray:
@@ -367,8 +369,8 @@ _FUTURE_FOLLOWS = _future_follows()
 
 def trajectory_offset(n: int, noise: float, device: torch.device) -> torch.Tensor:
     """(n, INPUT_DIM) normalised offsets for n rollout windows: Gaussian of std `noise` on the
-    trajectory samples' positions, directions, velocities and speeds, 0 on their styles and the
-    pose (TrainConfig.trajectory_noise)."""
+    trajectory samples' positions, directions, velocities and speeds (`_PATH_INPUTS`), 0 on their
+    styles, the root sample's position and direction, and the pose (TrainConfig.trajectory_noise)."""
     offset = torch.zeros(n, INPUT_DIM, device=device)
     if noise > 0:
         offset[:, _PATH_INPUTS] = noise * torch.randn(n, len(_PATH_INPUTS), device=device)
