@@ -166,7 +166,8 @@ def test_the_recording_engine_keeps_the_marked_inputs_in_nonzero_order():
     for x in inputs:
         recorder.run(x)
     step, character = np.nonzero(wanted)
-    np.testing.assert_array_equal(np.concatenate(recorder.kept), np.stack([inputs[s][c] for s, c in zip(step, character)]))
+    np.testing.assert_array_equal(np.concatenate(recorder.kept),
+                                  np.stack([inputs[s][c] for s, c in zip(step, character)]))
 
 
 @pytest.fixture(scope="module")
