@@ -24,7 +24,7 @@ from blender_addon.core.timeline import TIME_INTERVAL_MIN  # noqa: E402
 from .clip import ROOT_SMOOTHING  # noqa: E402
 from .config import ROLLOUT_FEEDBACK  # noqa: E402
 from .dataset import FUTURE_DIRECTIONS, FeatureOptions  # noqa: E402
-from .quality import LOOP_PATH_EVERY  # noqa: E402
+from .quality import LOOP_PATH_EVERY, loop_footfalls  # noqa: E402
 
 MAX_ROOT_SMOOTHING = 60.0  # frames: a second's sigma already smooths a turn away
 LOOP_EVERY_MIN = round(TIME_INTERVAL_MIN * FPS)  # frames: the shortest time between a timeline's points
@@ -191,7 +191,6 @@ def _evaluate(args, extra) -> None:
     from .bvh import list_bvh
     from .dataset import build_dataset, load_clip
     from .evaluate import evaluate, rollout_footfalls
-    from .quality import loop_footfalls
     data = build_dataset(list_bvh(args.bvh), labels_dir=args.labels, mirror=args.synthetic,
                          ik_styles=args.synthetic, progress=False, options=_feature_options(args))
     scores = evaluate(args.model, data.X, data.Y, data.styles)

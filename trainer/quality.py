@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from blender_addon.core import axes, skeleton
-from blender_addon.core.control_signal import DEFAULT_CONTROL, DEFAULT_CORRECTION
+from blender_addon.core.control_signal import DEFAULT_CONTROL, DEFAULT_CORRECTION, yaw_between
 from blender_addon.core.errors import MannError, ModelError
 from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, NUM_SAMPLES, NUM_STYLES, ROOT_SAMPLE, STYLE_INDEX,
                                          TRAJ_IN_WIDTH)
@@ -468,11 +468,6 @@ def clip_timeline(clip, every: int = LOOP_PATH_EVERY) -> Timeline:
                     time_interval=every / FPS)
 
 
-def _complex(xy: np.ndarray) -> np.ndarray:
-    """Ground vectors (..., 2) as complex numbers x + iy."""
-    return xy[..., 0] + 1j * xy[..., 1]
-
-
 class _RecordingEngine:
     """An engine whose `run` also keeps the inputs that `wanted` (steps, characters) marks: the
     loop's, step by step, in the order of np.nonzero(wanted)."""
@@ -525,18 +520,17 @@ def loop_footfalls(engine, clips, rows: list[np.ndarray] | None = None, every: i
     timelines = [clip_timeline(c, every) for c in clips]
     # The frames each character's loop has (after its path it stands, as the longest path goes on).
     frames = [min(round(t.duration * FPS) + 1, c.frames) for t, c in zip(timelines, clips)]
-    speeds = [clip_in_blender(c)[3] for c in clips]
+    views = [clip_in_blender(c) for c in clips]  # (positions, root, facing, speed) of each clip
     wanted = None
     if rows is not None:  # the loop's input entering step k against the clip's row of frame k
         wanted = np.zeros((max(frames), len(clips)), bool)
-        for b, (f, speed, x) in enumerate(zip(frames, speeds, rows)):
+        for b, (f, (_, _, _, speed), x) in enumerate(zip(frames, views, rows)):
             k = np.arange(LOOP_SKIP, min(f - 1, len(x) + 1))  # the loop steps into frames 1 .. f - 1
             wanted[k, b] = (speed[k] >= GAIT_SPEEDS[0]) & (speed[k] < GAIT_SPEEDS[1])
         engine = _RecordingEngine(engine, wanted)
     motions = synthesize(engine, timelines, fps=FPS, control=control, correction=correction, post_process=False)
     loop, data, apart = [], [], []
-    for clip, motion, f, speed in zip(clips, motions, frames, speeds):
-        positions, root, facing, _ = clip_in_blender(clip)
+    for motion, f, (positions, root, facing, speed) in zip(motions, frames, views):
         sites = motion.positions[:f, motion_metrics.PAW_SITES]
         heights = motion_metrics.heights_above_ground(sites, motion.root_position[:f])
         loop.append(motion_metrics.planted(sites, FPS, heights)[LOOP_SKIP:])
@@ -544,10 +538,10 @@ def loop_footfalls(engine, clips, rows: list[np.ndarray] | None = None, every: i
         data.append(motion_metrics.planted(clip_sites, FPS, clip_sites[..., 2])[LOOP_SKIP:])
         # Where the clip moves: standing, an authored path says nothing of where to face.
         moving = LOOP_SKIP + np.flatnonzero(speed[LOOP_SKIP:f] > motion_metrics.LOCOMOTION_SPEED)
-        turn = _complex(motion_metrics.root_facing(motion)[moving]) / _complex(facing[moving])
+        turn = yaw_between(facing[moving], motion_metrics.root_facing(motion)[moving])
         apart.append(np.column_stack([np.linalg.norm(motion.root_position[moving, :2] - root[moving], axis=-1),
-                                      np.degrees(np.abs(np.angle(turn)))]))
-    speed = np.concatenate([s[LOOP_SKIP:f] for s, f in zip(speeds, frames)])
+                                      np.degrees(np.abs(turn))]))
+    speed = np.concatenate([view[3][LOOP_SKIP:f] for view, f in zip(views, frames)])
     model = motion_metrics.planted_by_speed(np.concatenate(loop), speed)
     clip_share = motion_metrics.planted_by_speed(np.concatenate(data), speed)
     root_gap, facing_gap = np.concatenate(apart).mean(axis=0)
