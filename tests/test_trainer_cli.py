@@ -77,3 +77,10 @@ def test_evaluate_refuses_a_loop_spacing_below_a_timelines(tmp_path):
                          "--loop-every", 2)
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "--loop-every: must be 0 (none) or between 3 and 600 frames, not 2" in result.stderr
+
+
+def test_train_help_says_settings_follow_as_options_and_a_misspelt_one_is_one_sentence(tmp_path):
+    result = run_trainer("train", "--help")
+    assert result.returncode == 0 and "--epochs 150 --slide-loss 0.1" in " ".join(result.stdout.split())
+    result = run_trainer("train", tmp_path / "none.npz", "--slide-lss", 0.1)
+    assert_one_sentence(result, "Unknown training setting 'slide-lss'")

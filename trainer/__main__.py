@@ -81,6 +81,11 @@ def _feature_options(args) -> FeatureOptions:
                           future_directions=args.future_directions)
 
 
+# train and reproduce pass what follows their own options to TrainConfig (config.parse_overrides).
+SETTINGS_EPILOG = ("Any training setting (TrainConfig in trainer/config.py) may follow as --name value, with dashes "
+                   "or underscores, e.g. --epochs 150 --slide-loss 0.1; it wins over --config and --preset.")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m trainer", description="Train the MANN wolf from dog mocap.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -100,7 +105,7 @@ def _parser() -> argparse.ArgumentParser:
     prep.add_argument("--seed", type=int, default=0)
     _feature_arguments(prep)
 
-    tr = sub.add_parser("train", help="train (or resume training) a MANN on a dataset")
+    tr = sub.add_parser("train", help="train (or resume training) a MANN on a dataset", epilog=SETTINGS_EPILOG)
     tr.add_argument("dataset")
     tr.add_argument("--out", help="run folder (checkpoints, metrics.csv, loss.png)")
     tr.add_argument("--config", help="JSON/TOML file of TrainConfig overrides")
@@ -146,7 +151,8 @@ def _parser() -> argparse.ArgumentParser:
     qual.add_argument("--weights", choices=WEIGHTS, default=DEFAULT_WEIGHTS,
                       help=f"expert weights as 8-bit codes (int8) or as the file stores them (default {DEFAULT_WEIGHTS})")
 
-    rep = sub.add_parser("reproduce", help="prepare, train, export and evaluate the shipped model in one go")
+    rep = sub.add_parser("reproduce", help="prepare, train, export and evaluate the shipped model in one go",
+                         epilog=SETTINGS_EPILOG)
     rep.add_argument("--bvh", default=None, help="folder of BVH clips (default: $MANN_MOCAP_DIR)")
     rep.add_argument("--work", default="data/run", help="working folder (dataset, checkpoints, reports)")
     rep.add_argument("--out", default="blender_addon/models/mann_wolf.onnx")
