@@ -81,8 +81,8 @@ def _feature_options(args) -> FeatureOptions:
                           future_directions=args.future_directions)
 
 
-# train and reproduce pass what follows their own options to TrainConfig (config.parse_overrides).
-SETTINGS_EPILOG = ("Any training setting (TrainConfig in trainer/config.py) may follow as --name value, with dashes "
+# train and reproduce pass the options they do not know to TrainConfig (config.parse_overrides).
+SETTINGS_EPILOG = ("Any training setting (TrainConfig in trainer/config.py) may be given as --name value, with dashes "
                    "or underscores, e.g. --epochs 150 --slide-loss 0.1; it wins over --config and --preset.")
 
 

@@ -372,8 +372,7 @@ def trajectory_offset(n: int, noise: float, device: torch.device) -> torch.Tenso
     trajectory samples' positions, directions, velocities and speeds (`_PATH_INPUTS`), 0 on their
     styles, the root sample's position and direction, and the pose (TrainConfig.trajectory_noise)."""
     offset = torch.zeros(n, INPUT_DIM, device=device)
-    if noise > 0:
-        offset[:, _PATH_INPUTS] = noise * torch.randn(n, len(_PATH_INPUTS), device=device)
+    offset[:, _PATH_INPUTS] = noise * torch.randn(n, len(_PATH_INPUTS), device=device)
     return offset
 
 

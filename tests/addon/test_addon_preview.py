@@ -196,8 +196,8 @@ def test_after_moving_the_last_point_of_a_75_s_path_the_refresh_takes_a_fifth_an
     kept = int((second.restart - POST_LOOKAHEAD) / 2) - 1
     print(f"\n75 s path at 30 fps: first synthesis {first_seconds:.2f} s, refresh after moving the last point "
           f"{refresh_seconds:.2f} s ({refresh_seconds / first_seconds:.0%}), resumed from 60 Hz frame {second.restart}")
-    # The refresh rolls out at most the path's last fifth again (its time, printed above, is no assert:
-    # one failed while a training run shared the two cores, 1.24 s against 4.58 / 5).
+    # The refresh rolls out at most the path's last fifth again. Its time is printed above, not
+    # asserted: on a shared machine a timed assert measures the neighbours.
     assert second.restart >= 0.8 * 75.0 * 60
     for name in ("rotations", "locations"):
         assert np.array_equal(getattr(second.keys, name)[:kept], getattr(first.keys, name)[:kept]), name
