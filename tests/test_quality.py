@@ -203,6 +203,13 @@ def test_the_loop_along_a_clips_path(walking_clip):
                                                   speed[quality.LOOP_SKIP:f])
     assert feet["frames"] == own.counts.tolist() and sum(feet["frames"]) > 300
     np.testing.assert_allclose(np.array(feet["data"], float), own.share, equal_nan=True)
+    # The root's gaps by the clip's speed: over the same frames as its footfalls, so their
+    # frame-weighted mean is the overall mean.
+    for key, overall in (("root_gap_by_speed_m", "root_gap_m"), ("facing_gap_by_speed_deg", "facing_gap_deg")):
+        by_speed = np.array(feet[key], float)
+        assert len(by_speed) == len(feet["frames"]) and np.isnan(by_speed).tolist() == (own.counts == 0).tolist()
+        filled = own.counts > 0
+        assert np.average(by_speed[filled], weights=own.counts[filled]) == pytest.approx(feet[overall], rel=1e-6)
     # The inputs' gaps: the root sample's own position and facing are the root frame's in both; the
     # loop's styles follow the clip's labels; its own pose is not the clip's.
     gap = feet["input_gap"]

@@ -1,4 +1,5 @@
 """`python -m trainer`: bad input ends with one sentence and a non-zero exit, never a traceback."""
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 from test_bvh import bvh_text
+from trainer.quality import mocap_directory
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,3 +86,20 @@ def test_train_help_says_settings_follow_as_options_and_a_misspelt_one_is_one_se
     assert result.returncode == 0 and "--epochs 150 --slide-loss 0.1" in " ".join(result.stdout.split())
     result = run_trainer("train", tmp_path / "none.npz", "--slide-lss", 0.1)
     assert_one_sentence(result, "Unknown training setting 'slide-lss'")
+
+
+def test_evaluate_along_a_clips_path(tmp_path):
+    clip = mocap_directory() / "D1_009_KAN01_001.bvh"
+    model = ROOT / "blender_addon" / "models" / "mann_wolf.onnx"
+    if not (clip.is_file() and model.is_file()):
+        pytest.skip("needs the MANN dog mocap and the bundled model")
+    (tmp_path / "clips").mkdir()
+    (tmp_path / "clips" / clip.name).symlink_to(clip)
+    result = run_trainer("evaluate", "--model", model, "--bvh", tmp_path / "clips", "--labels", tmp_path / "labels",
+                         "--json", tmp_path / "e.json", "--loop-every", 30)
+    assert result.returncode == 0, result.stderr
+    # The root's gaps by speed: one entry for each speed bin the clip has frames in.
+    feet = json.loads((tmp_path / "e.json").read_text())["loop_footfalls"]
+    line = next(l for l in result.stdout.splitlines() if l.startswith("the loop's root from the clips'"))
+    assert line.count(" deg") == 1 + sum(n > 0 for n in feet["frames"]), line
+    assert f"0.3-1.2 m/s {feet['root_gap_by_speed_m'][0]:.2f} m" in line, line

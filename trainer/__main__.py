@@ -221,17 +221,25 @@ def _evaluate(args, extra) -> None:
         feet = scores["loop_footfalls"]
         _print_footfalls(f"the loop along the clips' paths (a point every {feet['every']} frames)", feet)
         print(f"the loop's root from the clips': {feet['root_gap_m']:.2f} m, facing {feet['facing_gap_deg']:.0f} deg "
-              "(means)")
+              "(means where the clips move); by their speed: " + ", ".join(
+                  f"{_speed_bin(lo, hi)} m/s {gap:.2f} m, {turn:.0f} deg"
+                  for lo, hi, gap, turn in zip(feet["speed_bins"], feet["speed_bins"][1:] + [None],
+                                               feet["root_gap_by_speed_m"], feet["facing_gap_by_speed_deg"])
+                  if gap is not None))
         if "input_gap" in feet:
             print("the loop's inputs from the clips' at walk and trot speeds (RMS in stds): " +
                   ", ".join(f"{name} {gap:.2f}" for name, gap in feet["input_gap"].items()))
+
+
+def _speed_bin(lo: float, hi: float | None) -> str:
+    return f"{lo:g}-{hi:g}" if hi else f"{lo:g}+"
 
 
 def _print_footfalls(where: str, feet: dict) -> None:
     for lo, hi, frames, ratio in zip(feet["speed_bins"], feet["speed_bins"][1:] + [None], feet["frames"],
                                      feet["ratio"]):
         shown = " / ".join("-" if r is None else f"{r:.2f}" for r in ratio)
-        print(f"{where}, root {lo:g}{f'-{hi:g}' if hi else '+'} m/s ({frames} frames): the model plants each paw "
+        print(f"{where}, root {_speed_bin(lo, hi)} m/s ({frames} frames): the model plants each paw "
               f"{shown} times as often as the clips")
 
 

@@ -516,7 +516,7 @@ def loop_footfalls(engine, clips, rows: list[np.ndarray] | None = None, every: i
     stays from the clip's. rows: each clip's dataset inputs (`dataset.clip_features`, row i is
     frame i + 1); given, the result also says how far the loop's inputs lie from them at walk and
     trot speeds (GAIT_SPEEDS, `input_gap`). The root's gaps are means over the frames where the clip's
-    root moves (faster than LOCOMOTION_SPEED)."""
+    root moves (faster than LOCOMOTION_SPEED), overall and in the footfalls' speed bins."""
     timelines = [clip_timeline(c, every) for c in clips]
     # The frames each character's loop has (after its path it stands, as the longest path goes on).
     frames = [min(round(t.duration * FPS) + 1, c.frames) for t, c in zip(timelines, clips)]
@@ -529,7 +529,7 @@ def loop_footfalls(engine, clips, rows: list[np.ndarray] | None = None, every: i
             wanted[k, b] = (speed[k] >= GAIT_SPEEDS[0]) & (speed[k] < GAIT_SPEEDS[1])
         engine = _RecordingEngine(engine, wanted)
     motions = synthesize(engine, timelines, fps=FPS, control=control, correction=correction, post_process=False)
-    loop, data, apart = [], [], []
+    loop, data, apart, apart_speed = [], [], [], []
     for motion, f, (positions, root, facing, speed) in zip(motions, frames, views):
         sites = motion.positions[:f, motion_metrics.PAW_SITES]
         heights = motion_metrics.heights_above_ground(sites, motion.root_position[:f])
@@ -541,12 +541,21 @@ def loop_footfalls(engine, clips, rows: list[np.ndarray] | None = None, every: i
         turn = yaw_between(facing[moving], motion_metrics.root_facing(motion)[moving])
         apart.append(np.column_stack([np.linalg.norm(motion.root_position[moving, :2] - root[moving], axis=-1),
                                       np.degrees(np.abs(turn))]))
+        apart_speed.append(speed[moving])
     speed = np.concatenate([view[3][LOOP_SKIP:f] for view, f in zip(views, frames)])
     model = motion_metrics.planted_by_speed(np.concatenate(loop), speed)
     clip_share = motion_metrics.planted_by_speed(np.concatenate(data), speed)
-    root_gap, facing_gap = np.concatenate(apart).mean(axis=0)
+    apart, apart_speed = np.concatenate(apart), np.concatenate(apart_speed)
+    root_gap, facing_gap = apart.mean(axis=0)
+    # The same by the clip's speed: slow turning on the spot, where a path's facing means least,
+    # dominates the mean.
+    which = np.digitize(apart_speed, model.edges) - 1
+    by_speed = np.array([apart[which == b].mean(axis=0) if np.any(which == b) else (np.nan, np.nan)
+                         for b in range(len(model.edges) - 1)])
     result = {"every": every, "control": control, "correction": correction, "clips": len(clips),
               "root_gap_m": float(root_gap), "facing_gap_deg": float(facing_gap),
+              "root_gap_by_speed_m": motion_metrics.json_numbers(by_speed[:, 0]),
+              "facing_gap_by_speed_deg": motion_metrics.json_numbers(by_speed[:, 1]),
               "speed_bins": [float(e) for e in model.edges[:-1]], "frames": model.counts.tolist(),
               "model": motion_metrics.json_numbers(model.share), "data": motion_metrics.json_numbers(clip_share.share),
               "ratio": motion_metrics.json_numbers(model.ratio(clip_share))}
