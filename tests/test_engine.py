@@ -13,7 +13,7 @@ from blender_addon.core import mann_model
 from blender_addon.core.engine import WEIGHTS, load_engine, onnxruntime_available
 from blender_addon.core.errors import ModelError
 from blender_addon.core.features import (AXIS_GROUPS, AXIS_OTHER, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS,
-                                         GATING_INDICES, INPUT_DIM, OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS,
+                                         GATING_INDICES, GATING_INPUTS, INPUT_DIM, OUTPUT, OUTPUT_DIM, SAMPLE_OFFSETS,
                                          carry_forward_matrix, contact_carry_matrix)
 from blender_addon.core.mann_model import (ACTIVATION_LEVELS, INT8_LEVELS, STAND_IN_TRAINED_ON, MannWeights,
                                            dequantise_int8, quantise_int8, random_mann_weights, read_mann_weights,
@@ -36,14 +36,14 @@ def random_statistics(seed: int) -> dict[str, np.ndarray]:
             "y_mean": rng.normal(0, 1, OUTPUT_DIM), "y_std": rng.uniform(0.5, 2, OUTPUT_DIM)}
 
 
-def loud_weights(seed: int, experts: int = 4, hidden: int = 64) -> MannWeights:
+def loud_weights(seed: int, experts: int = 4, hidden: int = 64, gating_indices=GATING_INDICES) -> MannWeights:
     """Random weights scaled so every layer keeps unit variance and biases are non-zero.
 
     A stand-in's MANN init makes outputs ~1e-4 y_std, which would let a wrong
     blend pass a tolerance test; these weights make every term matter.
     """
     rng = np.random.default_rng(seed)
-    w = random_mann_weights(seed, experts, hidden, **random_statistics(seed))
+    w = random_mann_weights(seed, experts, hidden, **random_statistics(seed), gating_indices=gating_indices)
     changes = {}
     for l, (stacked, biases) in enumerate(w.expert_layers()):
         changes[f"expert{l}_w"] = stacked * np.float32(np.sqrt(biases.shape[1] * experts / 2))
@@ -72,7 +72,7 @@ def per_sample_mann(w: MannWeights, x: np.ndarray) -> np.ndarray:
     rows = []
     for row in x.astype(np.float64):
         xn = (row - w.x_mean) / w.x_std
-        g = elu(w.gate0_w.T @ xn[GATING_INDICES] + w.gate0_b)
+        g = elu(w.gate0_w.T @ xn[w.gating_indices] + w.gate0_b)
         g = elu(w.gate1_w.T @ g + w.gate1_b)
         logits = w.gate2_w.T @ g + w.gate2_b
         omega = np.exp(logits - logits.max())
@@ -277,6 +277,10 @@ MISMATCHES = {
     "offset count": ({"trajectory_offsets": "0.0,0.5"}, "uses 2 trajectory samples, but this add-on uses 12."),
     "gating": ({"gating_indices": ",".join(map(str, np.r_[320, GATING_INDICES[1:]]))},
                "expected input 321 at position 0, found input 320."),
+    "gating count": ({"gating_indices": ",".join(map(str, GATING_INDICES[:-1]))},
+                     "was built for 21 gating inputs, but this add-on uses 22 or 26."),
+    "gating of the weights": ({"gating_indices": ",".join(map(str, GATING_INPUTS["paw velocities and heights"]))},
+                              "states other gating inputs in its metadata than its weights use."),
     "experts missing": ({"experts": None}, "lacks the metadata key 'mann.experts'"),
     "experts unreadable": ({"experts": "eight"}, "has an unreadable 'mann.experts' value: 'eight'."),
 }
@@ -394,6 +398,23 @@ def test_numpy_forward_is_the_mann_formula(loud_model):
     expected = per_sample_mann(weights, x)
     assert expected.std() > 0.5  # the network part is not negligible next to y_mean
     np.testing.assert_allclose(load_engine(path, backend="numpy").run(x), expected, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("backend", backend_params())
+def test_a_model_gated_by_the_paw_heights_too(tmp_path, backend):
+    gating = GATING_INPUTS["paw velocities and heights"]
+    weights = loud_weights(seed=8, gating_indices=gating)
+    path = tmp_path / "heights.onnx"
+    write_mann_onnx(path, weights, standard_metadata(weights.experts, weights.hidden, STAND_IN_TRAINED_ON, "none",
+                                                     stand_in=True, gating_indices=gating))
+    engine = load_engine(path, backend=backend)
+    x = inputs_near_mean(weights, 8, seed=12)
+    expected = per_sample_mann(weights, x)
+    np.testing.assert_allclose(engine.run(x), expected, rtol=1e-4, atol=1e-4)
+    # ... where the heights' part of the gate matters: without it the output is another.
+    without = dataclasses.replace(weights, gate0_w=weights.gate0_w.copy())
+    without.gate0_w[len(GATING_INDICES):] = 0
+    assert np.abs(per_sample_mann(without, x) - expected).max() > 1e-2
 
 
 @pytest.mark.parametrize("backend", backend_params())

@@ -19,6 +19,11 @@ def test_dimensions_and_gating_indices_match_the_reference():
     assert (features.INPUT_DIM, features.OUTPUT_DIM, features.GATING_DIM) == (516, 367, 22)
     expected = [321, 322, 323, 381, 382, 383, 429, 430, 431, 477, 478, 479, 102, *range(103, 112)]
     assert features.GATING_INDICES.tolist() == expected
+    # The other gate a model may have: MANN's and the paw end sites' heights.
+    assert features.GATING_INPUTS["paw velocities"] is features.GATING_INDICES
+    heights = features.GATING_INPUTS["paw velocities and heights"]
+    assert heights[:22].tolist() == expected and [features.input_names()[i] for i in heights[22:]] == [
+        "LeftHandSite.posy", "RightHandSite.posy", "LeftFootSite.posy", "RightFootSite.posy"]
     assert len(features.input_names()) == 516 and len(features.output_names()) == 367
     assert features.input_names()[102] == "traj6.speed"
     assert features.input_names()[321] == "LeftHandSite.velx"

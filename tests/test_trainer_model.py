@@ -14,7 +14,7 @@ torch = pytest.importorskip("torch")
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
 from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, FPS,  # noqa: E402
-                                         INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES, OUTPUT, OUTPUT_DIM,
+                                         GATING_INPUTS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES, OUTPUT, OUTPUT_DIM,
                                          ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
                                          output_quantities)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
@@ -313,6 +313,29 @@ def test_export_matches_torch_and_records_the_run(trained, dataset, tmp_path):
     np.testing.assert_allclose(NumpyEngine(path).run(x), expected, atol=1e-5, rtol=0)
     # Without a dataset the check draws inputs from the normalisation statistics.
     assert export(out / "last.pt", tmp_path / "b.onnx", "synthetic", "CC0")["checked_on"] == "random inputs"
+
+
+def test_a_run_whose_gate_also_reads_the_paw_heights(trained, dataset, tmp_path):
+    heights = "paw velocities and heights"
+    train(tiny_config(carry_forward=1.0, epochs=1, gating_inputs=heights), dataset, tmp_path / "run", resume=False)
+    path = tmp_path / "heights.onnx"
+    export(tmp_path / "run" / "last.pt", path, trained_on="synthetic rows", license="CC0", dataset=dataset)
+    model = model_from_checkpoint(load_checkpoint(tmp_path / "run" / "last.pt")).eval()
+    assert model.gating_indices.tolist() == GATING_INPUTS[heights].tolist()
+    engine = load_engine(path)
+    assert engine.metadata["mann.gating_indices"] == ",".join(map(str, GATING_INPUTS[heights]))
+    x = Dataset.load(dataset).X[:50]
+    with torch.no_grad():
+        expected = model.forward_raw(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(engine.run(x), expected, atol=1e-4, rtol=0)
+    # A run with MANN's gate cannot start from it, nor it from MANN's; an unknown gate is refused.
+    for start, gate in ((path, "paw velocities"), (trained[0] / "last.pt", heights)):
+        with pytest.raises(CheckpointError) as other:
+            train(tiny_config(carry_forward=1.0, epochs=1, gating_inputs=gate, init_from=str(start)), dataset,
+                  tmp_path / "other", resume=False)
+        assert one_sentence(other.value) and "gated by" in str(other.value)
+    with pytest.raises(ConfigError, match="gating_inputs must be one of"):
+        tiny_config(gating_inputs="paw phases")
 
 
 def test_export_refuses_a_mismatch_and_leaves_no_file(trained, tmp_path, monkeypatch):

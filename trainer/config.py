@@ -17,7 +17,7 @@ import typing
 from dataclasses import asdict, dataclass, field, fields
 
 from blender_addon.core.errors import MannError
-from blender_addon.core.features import CARRIED_QUANTITIES, output_quantities
+from blender_addon.core.features import CARRIED_QUANTITIES, GATING_INPUTS, output_quantities
 from blender_addon.core.mann_model import GATING_HIDDEN
 
 
@@ -47,6 +47,7 @@ class TrainConfig:
     gating_hidden: int = GATING_HIDDEN   # fixed by the model file format
     dropout: float = 0.3                 # the thesis's keep_prob 0.7
     dropout_inputs: bool = True          # the thesis also drops network and gating inputs
+    gating_inputs: str = "paw velocities"  # features.GATING_INPUTS: MANN's, or with the paw heights
     # Learn the change from the input carried forward instead of the raw next frame: at 60 Hz
     # the next frame is nearly the input, which a network reproduces poorly. The skip adds
     # carry_forward x (the pose and future trajectory: features.carry_forward_matrix) and
@@ -132,6 +133,8 @@ class TrainConfig:
         need(self.gating_hidden == GATING_HIDDEN,
              f"gating_hidden must be {GATING_HIDDEN}, as the model file format fixes it, not {self.gating_hidden}.")
         need(0 <= self.dropout < 1, f"dropout must be in [0, 1), not {self.dropout}.")
+        need(self.gating_inputs in GATING_INPUTS,
+             f"gating_inputs must be one of {', '.join(map(repr, GATING_INPUTS))}, not '{self.gating_inputs}'.")
         need(0 <= self.carry_forward <= 1, f"carry_forward must be in [0, 1], not {self.carry_forward}.")
         quantities = set(output_quantities().tolist())
         for name, value in self.carry_quantities.items():

@@ -61,7 +61,7 @@ def export(checkpoint: str | os.PathLike, out_path: str | os.PathLike, trained_o
     model = model_from_checkpoint(ckpt, os.path.basename(os.fspath(checkpoint))).eval()
     weights = to_mann_weights(model)
     metadata = standard_metadata(weights.experts, weights.hidden, trained_on=trained_on, license=license,
-                                 stand_in=False)
+                                 stand_in=False, gating_indices=weights.gating_indices)
     val_loss = ckpt.get("val_loss", math.nan)
     metadata.update({"mann.epochs": str(ckpt["epoch"]),
                      "mann.validation_loss": "nan" if val_loss is None or math.isnan(val_loss) else f"{val_loss:.6g}",

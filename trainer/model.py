@@ -21,7 +21,7 @@ from torch import nn
 
 from blender_addon.core.features import (AXIS_GROUPS, AXIS_MIN_NORM, CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS,
                                          CONTACT_SPEED, CONTACT_VELOCITY_INPUTS,
-                                         GATING_INDICES, INPUT_DIM, OUTPUT_DIM)
+                                         GATING_INDICES, GATING_INPUTS, INPUT_DIM, OUTPUT_DIM)
 from blender_addon.core.skeleton import CONTACT_SITES
 from blender_addon.core.mann_model import GATING_HIDDEN, NUM_LAYERS, MannWeights
 
@@ -30,15 +30,16 @@ STATISTICS = ("x_mean", "x_std", "y_mean", "y_std")
 
 class MANN(nn.Module):
     def __init__(self, experts: int = 8, hidden: int = 512, dropout: float = 0.3, dropout_inputs: bool = True,
-                 gating_hidden: int = GATING_HIDDEN, seed: int | None = None):
+                 gating_hidden: int = GATING_HIDDEN, seed: int | None = None,
+                 gating_indices: np.ndarray = GATING_INDICES):
         super().__init__()
         self.experts, self.hidden = experts, hidden
         self.dropout, self.dropout_inputs = dropout, dropout_inputs
-        self.gate_dims = (len(GATING_INDICES), gating_hidden, gating_hidden, experts)
+        self.gate_dims = (len(gating_indices), gating_hidden, gating_hidden, experts)
         self.main_dims = (INPUT_DIM, hidden, hidden, OUTPUT_DIM)
         for name, size in zip(STATISTICS, (INPUT_DIM, INPUT_DIM, OUTPUT_DIM, OUTPUT_DIM)):
             self.register_buffer(name, torch.zeros(size) if name.endswith("mean") else torch.ones(size))
-        self.register_buffer("gating_indices", torch.as_tensor(GATING_INDICES, dtype=torch.long))
+        self.register_buffer("gating_indices", torch.as_tensor(gating_indices, dtype=torch.long))
         # A fixed skip added to the raw output (features.carry_forward_matrix when the network
         # learns only the change from the carried-forward input; zero otherwise).
         self.register_buffer("carry_w", torch.zeros(INPUT_DIM, OUTPUT_DIM))
@@ -153,8 +154,8 @@ def to_mann_weights(model: nn.Module) -> MannWeights:
 
 def from_mann_weights(weights: MannWeights, dropout: float = 0.0, dropout_inputs: bool = True) -> MANN:
     """A MANN holding `weights` (the inverse of `to_mann_weights`)."""
-    model = MANN(weights.experts, weights.hidden, dropout, dropout_inputs)
-    if not np.array_equal(weights.gating_indices, GATING_INDICES):
-        raise ValueError("the weights use other gating inputs than this add-on's layout")
+    if not any(np.array_equal(weights.gating_indices, known) for known in GATING_INPUTS.values()):
+        raise ValueError("the weights use gating inputs that this add-on's layout does not know")
+    model = MANN(weights.experts, weights.hidden, dropout, dropout_inputs, gating_indices=weights.gating_indices)
     model.load_state_dict({name: torch.from_numpy(np.array(value)) for name, value in weights.arrays().items()})
     return model

@@ -31,8 +31,8 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from blender_addon.core.errors import MannError
-from blender_addon.core.features import (BONE_WIDTH, FPS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES,
-                                         OUTPUT, OUTPUT_DIM, ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH,
+from blender_addon.core.features import (BONE_WIDTH, FPS, GATING_INPUTS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES,
+                                         NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          output_quantities)
 from blender_addon.core.mann_model import NUM_LAYERS, read_mann_weights
@@ -157,7 +157,8 @@ def model_from_checkpoint(ckpt: dict, name: str = "checkpoint") -> MANN:
         config = TrainConfig.from_dict(ckpt["config"])
     except ConfigError as exc:
         raise CheckpointError(f"Checkpoint '{name}' has unusable settings: {exc}") from None
-    model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs)
+    model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs,
+                 gating_indices=GATING_INPUTS[config.gating_inputs])
     try:
         model.load_checkpoint_state(ckpt["model"])
     except (RuntimeError, KeyError, TypeError) as exc:
@@ -259,6 +260,9 @@ def initial_weights(model: MANN, path: str) -> None:
     adds the checkpoint's share of a quantity to a skip that now carries it whole; measured
     worse, 2026-12-12.)"""
     source = _model_file_state(path) if path.lower().endswith(".onnx") else load_checkpoint(path)["model"]
+    if not torch.equal(source["gating_indices"].cpu(), model.gating_indices.cpu()):
+        raise CheckpointError(f"Cannot start from '{path}': its experts are gated by {len(source['gating_indices'])} "
+                              f"inputs, this run's gating_inputs by {len(model.gating_indices)}.")
     source = {name: value.to(torch.float64) if value.is_floating_point() else value for name, value in source.items()}
     own = {name: getattr(model, name).detach().cpu().to(torch.float64)
            for name in ("x_mean", "x_std", "y_mean", "y_std", "carry_w", "contact_w")}
@@ -483,7 +487,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     # loss_weights then weigh quantities up or down.
     loss_scale = torch.from_numpy(stats["y_std"] / safe_std(data.Y[train_rows]).astype(np.float32)).to(device)
     train_loss_scale = loss_scale * torch.from_numpy(np.sqrt(loss_weights(config))).to(device)
-    model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs, seed=config.seed)
+    model = MANN(config.experts, config.hidden, config.dropout, config.dropout_inputs, seed=config.seed,
+                 gating_indices=GATING_INPUTS[config.gating_inputs])
     model.set_carry_forward(carry, contact_carry)
     model.set_normalisation(**stats)
     model.to(device)

@@ -1,4 +1,4 @@
-"""The MANN feature layout: 516 network inputs, 367 outputs, 22 gating inputs.
+"""The MANN feature layout: 516 network inputs, 367 outputs, 22 gating inputs (or 26).
 
 This module is the single definition of the layout. The run-time engine builds
 its input vectors with it and the trainer builds its dataset with it, so the
@@ -196,6 +196,12 @@ CONTACT_SPEED = 1.0     # m/s
 _SITE_COLUMNS = INPUT.bones.start + BONE_WIDTH * np.array([BONE_NAMES.index(s) for s in CONTACT_SITES])
 CONTACT_HEIGHT_INPUTS = _SITE_COLUMNS + 1                            # (4,) each site's height
 CONTACT_VELOCITY_INPUTS = _SITE_COLUMNS[:, None] + 9 + np.arange(3)  # (4, 3) each site's velocity
+
+# The gating inputs a model may be trained with, by name (a model file's `mann.gating_indices`
+# says which it has): MANN's, or those and the paw sites' heights, so that the gate sees which
+# paws stand and not only how fast they move.
+GATING_INPUTS = {"paw velocities": GATING_INDICES,
+                 "paw velocities and heights": np.concatenate([GATING_INDICES, CONTACT_HEIGHT_INPUTS])}
 
 
 def input_contacts(x: np.ndarray) -> np.ndarray:

@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import ModelError
 from .features import (AXIS_GROUPS, AXIS_MIN_NORM, AXIS_OTHER, CONTACT_HEIGHT, CONTACT_HEIGHT_INPUTS, CONTACT_SPEED,
-                       CONTACT_VELOCITY_INPUTS, FPS, GATING_INDICES, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM,
+                       CONTACT_VELOCITY_INPUTS, FPS, GATING_INDICES, GATING_INPUTS, INPUT_DIM, LAYOUT_VERSION, OUTPUT_DIM,
                        SAMPLE_OFFSETS, STYLE_NAMES)
 from .onnx_format import FLOAT, Node, OnnxFormatError, ValueInfo, encode_model, read_model, write_model
 from .skeleton import BONE_NAMES, CONTACT_SITES
@@ -65,7 +65,7 @@ class MannWeights:
     x_std: np.ndarray      # (516,)
     y_mean: np.ndarray     # (367,)
     y_std: np.ndarray      # (367,)
-    gate0_w: np.ndarray    # (22, 32)
+    gate0_w: np.ndarray    # (G, 32): G gating inputs
     gate0_b: np.ndarray    # (32,)
     gate1_w: np.ndarray    # (32, 32)
     gate1_b: np.ndarray    # (32,)
@@ -77,7 +77,7 @@ class MannWeights:
     expert1_b: np.ndarray  # (E, H)
     expert2_w: np.ndarray  # (H, E * 367)
     expert2_b: np.ndarray  # (E, 367)
-    gating_indices: np.ndarray = field(default_factory=lambda: GATING_INDICES.copy())  # (22,) int64
+    gating_indices: np.ndarray = field(default_factory=lambda: GATING_INDICES.copy())  # (G,) int64: GATING_INPUTS
     # (516, 367): a fixed linear skip added to the output (features.carry_forward_matrix for a
     # model that learns the change from the carried-forward input; zero for none).
     carry_w: np.ndarray = field(default_factory=lambda: np.zeros((INPUT_DIM, OUTPUT_DIM), np.float32))
@@ -109,13 +109,13 @@ class MannWeights:
     def expected_shapes(self) -> dict[str, tuple[int, ...]]:
         e, h = self.experts, self.hidden
         return {"x_mean": (INPUT_DIM,), "x_std": (INPUT_DIM,), "y_mean": (OUTPUT_DIM,),
-                "y_std": (OUTPUT_DIM,), "gate0_w": (len(GATING_INDICES), GATING_HIDDEN),
+                "y_std": (OUTPUT_DIM,), "gate0_w": (len(self.gating_indices), GATING_HIDDEN),
                 "gate0_b": (GATING_HIDDEN,), "gate1_w": (GATING_HIDDEN, GATING_HIDDEN),
                 "gate1_b": (GATING_HIDDEN,), "gate2_w": (GATING_HIDDEN, e), "gate2_b": (e,),
                 "expert0_w": (INPUT_DIM, e * h), "expert0_b": (e, h),
                 "expert1_w": (h, e * h), "expert1_b": (e, h),
                 "expert2_w": (h, e * OUTPUT_DIM), "expert2_b": (e, OUTPUT_DIM),
-                "gating_indices": (len(GATING_INDICES),), "carry_w": (INPUT_DIM, OUTPUT_DIM),
+                "gating_indices": (len(self.gating_indices),), "carry_w": (INPUT_DIM, OUTPUT_DIM),
                 "contact_w": (len(CONTACT_SITES), OUTPUT_DIM)}
 
     def shape_problem(self) -> str | None:
@@ -136,8 +136,9 @@ def stack_expert_matrices(alphas: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- metadata
 
 def standard_metadata(experts: int, hidden: int, trained_on: str, license: str,
-                      stand_in: bool) -> dict[str, str]:
-    """The metadata_props of a model built for this add-on's feature layout."""
+                      stand_in: bool, gating_indices: np.ndarray = GATING_INDICES) -> dict[str, str]:
+    """The metadata_props of a model built for this add-on's feature layout (and gated by
+    `gating_indices`, one of GATING_INPUTS)."""
     return {
         "mann.layout_version": LAYOUT_VERSION,
         "mann.input_dim": str(INPUT_DIM),
@@ -146,7 +147,7 @@ def standard_metadata(experts: int, hidden: int, trained_on: str, license: str,
         "mann.bones": ",".join(BONE_NAMES),
         "mann.fps": str(FPS),
         "mann.trajectory_offsets": ",".join(f"{t:.6f}" for t in SAMPLE_OFFSETS),
-        "mann.gating_indices": ",".join(str(int(i)) for i in GATING_INDICES),
+        "mann.gating_indices": ",".join(str(int(i)) for i in gating_indices),
         "mann.experts": str(int(experts)),
         "mann.hidden": str(int(hidden)),
         "mann.trained_on": trained_on,
@@ -231,7 +232,11 @@ def validate_metadata(metadata: dict[str, str], path: str | os.PathLike) -> None
                              f"{expected:+.6f} s at sample {i}, found {found:+.6f} s.")
 
     gating = _parse(metadata, "mann.gating_indices", model, _ints)
-    _compare_lists(model, "gating inputs", gating, [int(i) for i in GATING_INDICES], item=lambda i: f"input {i}")
+    known = next((indices.tolist() for indices in GATING_INPUTS.values() if len(indices) == len(gating)), None)
+    if known is None:
+        counts = " or ".join(str(len(indices)) for indices in GATING_INPUTS.values())
+        raise ModelError(f"Model '{model}' was built for {len(gating)} gating inputs, but this add-on uses {counts}.")
+    _compare_lists(model, "gating inputs", gating, known, item=lambda i: f"input {i}")
 
     experts = _parse(metadata, "mann.experts", model, int)
     if experts < 1:
@@ -469,6 +474,9 @@ def mann_weights_from_initializers(initializers: dict[str, np.ndarray], metadata
         if stated is not None and stated.strip() != str(held):
             raise ModelError(f"Model '{model}' states {stated} {what} in its metadata, "
                              f"but its weights hold {held}.")
+    stated = metadata.get("mann.gating_indices")
+    if stated is not None and stated.strip() != ",".join(str(int(i)) for i in weights.gating_indices):
+        raise ModelError(f"Model '{model}' states other gating inputs in its metadata than its weights use.")
     return weights
 
 
@@ -481,7 +489,8 @@ def read_mann_weights(path: str | os.PathLike) -> tuple[MannWeights, dict[str, s
 # --------------------------------------------------------------------------- stand-ins
 
 def random_mann_weights(seed: int, experts: int = DEFAULT_EXPERTS, hidden: int = DEFAULT_HIDDEN,
-                        x_mean=None, x_std=None, y_mean=None, y_std=None) -> MannWeights:
+                        x_mean=None, x_std=None, y_mean=None, y_std=None,
+                        gating_indices: np.ndarray = GATING_INDICES) -> MannWeights:
     """A STAND-IN MANN with random weights, for tests and benchmarks; it has learnt nothing.
 
     Initialised as MANN does (experts uniform in +-sqrt(6 / (in * out)), gating
@@ -505,7 +514,7 @@ def random_mann_weights(seed: int, experts: int = DEFAULT_EXPERTS, hidden: int =
     def stat(value, size: int, default: float) -> np.ndarray:
         return np.full(size, default, np.float32) if value is None else np.asarray(value, np.float32).reshape(size)
 
-    gates = (len(GATING_INDICES), GATING_HIDDEN, GATING_HIDDEN, experts)
+    gates = (len(gating_indices), GATING_HIDDEN, GATING_HIDDEN, experts)
     dims = (INPUT_DIM, hidden, hidden, OUTPUT_DIM)
     arrays = {}
     for l in range(NUM_LAYERS):
@@ -514,7 +523,8 @@ def random_mann_weights(seed: int, experts: int = DEFAULT_EXPERTS, hidden: int =
         arrays[f"expert{l}_w"] = experts_of(dims[l], dims[l + 1])
         arrays[f"expert{l}_b"] = np.zeros((experts, dims[l + 1]), np.float32)
     return MannWeights(x_mean=stat(x_mean, INPUT_DIM, 0.0), x_std=stat(x_std, INPUT_DIM, 1.0),
-                       y_mean=stat(y_mean, OUTPUT_DIM, 0.0), y_std=stat(y_std, OUTPUT_DIM, 1.0), **arrays)
+                       y_mean=stat(y_mean, OUTPUT_DIM, 0.0), y_std=stat(y_std, OUTPUT_DIM, 1.0),
+                       gating_indices=np.array(gating_indices, np.int64), **arrays)
 
 
 def write_stand_in_model(path: str | os.PathLike, seed: int = 0, experts: int = DEFAULT_EXPERTS,
