@@ -312,15 +312,21 @@ class PlantedShare:
             return self.share / reference.share
 
 
-def planted_by_speed(standing: np.ndarray, speed: np.ndarray, edges=SPEED_BINS) -> PlantedShare:
-    """Share of frames each paw stands (`planted`, (F, 4)), binned by root speed (F,) in m/s;
-    frames slower than the first edge are left out."""
-    edges = tuple(edges)
+def means_by_speed(values: np.ndarray, speed: np.ndarray, edges=SPEED_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) frames per root speed bin and (B, K) the mean of `values` (F, K) over them (NaN where
+    a bin is empty), binned by the root speed (F,) in m/s; frames slower than the first edge are
+    left out."""
     which = np.digitize(speed, edges) - 1  # -1: below the first edge
     counts = np.array([np.sum(which == b) for b in range(len(edges) - 1)])
-    share = np.array([standing[which == b].mean(axis=0) if c else np.full(standing.shape[1], np.nan)
+    means = np.array([values[which == b].mean(axis=0) if c else np.full(values.shape[1], np.nan)
                       for b, c in enumerate(counts)])
-    return PlantedShare(edges, counts, share)
+    return counts, means
+
+
+def planted_by_speed(standing: np.ndarray, speed: np.ndarray, edges=SPEED_BINS) -> PlantedShare:
+    """Share of frames each paw stands (`planted`, (F, 4)), binned by root speed (`means_by_speed`)."""
+    edges = tuple(edges)
+    return PlantedShare(edges, *means_by_speed(standing, speed, edges))
 
 
 def motion_planted_by_speed(motion, ground_height=None) -> PlantedShare:

@@ -549,9 +549,7 @@ def loop_footfalls(engine, clips, rows: list[np.ndarray] | None = None, every: i
     root_gap, facing_gap = apart.mean(axis=0)
     # The same by the clip's speed: slow turning on the spot, where a path's facing means least,
     # dominates the mean.
-    which = np.digitize(apart_speed, model.edges) - 1
-    by_speed = np.array([apart[which == b].mean(axis=0) if np.any(which == b) else (np.nan, np.nan)
-                         for b in range(len(model.edges) - 1)])
+    _, by_speed = motion_metrics.means_by_speed(apart, apart_speed, model.edges)
     result = {"every": every, "control": control, "correction": correction, "clips": len(clips),
               "root_gap_m": float(root_gap), "facing_gap_deg": float(facing_gap),
               "root_gap_by_speed_m": motion_metrics.json_numbers(by_speed[:, 0]),

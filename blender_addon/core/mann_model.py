@@ -147,13 +147,18 @@ def standard_metadata(experts: int, hidden: int, trained_on: str, license: str,
         "mann.bones": ",".join(BONE_NAMES),
         "mann.fps": str(FPS),
         "mann.trajectory_offsets": ",".join(f"{t:.6f}" for t in SAMPLE_OFFSETS),
-        "mann.gating_indices": ",".join(str(int(i)) for i in gating_indices),
+        "mann.gating_indices": _index_text(gating_indices),
         "mann.experts": str(int(experts)),
         "mann.hidden": str(int(hidden)),
         "mann.trained_on": trained_on,
         "mann.license": license,
         "mann.stand_in": "true" if stand_in else "false",
     }
+
+
+def _index_text(indices) -> str:
+    """Input indices as the metadata writes them: '321,322,...'."""
+    return ",".join(str(int(i)) for i in indices)
 
 
 def _display_name(path: str | os.PathLike) -> str:
@@ -475,7 +480,7 @@ def mann_weights_from_initializers(initializers: dict[str, np.ndarray], metadata
             raise ModelError(f"Model '{model}' states {stated} {what} in its metadata, "
                              f"but its weights hold {held}.")
     stated = metadata.get("mann.gating_indices")
-    if stated is not None and stated.strip() != ",".join(str(int(i)) for i in weights.gating_indices):
+    if stated is not None and stated.strip() != _index_text(weights.gating_indices):
         raise ModelError(f"Model '{model}' states other gating inputs in its metadata than its weights use.")
     return weights
 
