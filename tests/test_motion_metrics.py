@@ -234,6 +234,21 @@ def test_jitter_and_bone_lengths():
     shaky = uniform.copy()
     shaky[::2, 5, 2] += 0.001
     assert motion_metrics.jitter(shaky, FPS) == pytest.approx((0.002 * FPS * FPS) ** 2 / 27, rel=1e-6)
+    # By the root's speed: the shake sits in the bins of the frames it is in, and the bins'
+    # frame-weighted mean is the jitter.
+    speed = np.where(np.arange(30) < 15, 0.1, 2.5)
+    frames, by_speed = motion_metrics.jitter_by_speed(shaky, FPS, speed)
+    assert len(frames) == len(motion_metrics.JITTER_SPEED_BINS) - 1 and frames.sum() == 28
+    assert frames[0] == 14 and frames[3] == 14 and np.isnan(by_speed[1])
+    assert np.nansum(by_speed * frames) / frames.sum() == pytest.approx(motion_metrics.jitter(shaky, FPS))
+    calm = shaky.copy()
+    calm[:15] = uniform[:15]
+    _, calm_by_speed = motion_metrics.jitter_by_speed(calm, FPS, speed)
+    assert calm_by_speed[0] < 0.1 * by_speed[0] and calm_by_speed[3] > 0.9 * by_speed[3]
+    # A reference's jitter at those speeds weighs its bins by the frames; bins it lacks are left out.
+    reference = np.array([10.0, 20.0, 30.0, 40.0, np.nan, np.nan])
+    assert motion_metrics.jitter_at_speeds(reference, frames) == pytest.approx(25.0)
+    assert np.isnan(motion_metrics.jitter_at_speeds(reference, [0, 0, 0, 0, 0, 5]))  # no bin in common
     stretched = motion.positions.copy()
     site, head = skeleton.BONE_INDEX["HeadSite"], skeleton.BONE_INDEX["Head"]
     stretched[:, site] += 0.01 * (stretched[:, site] - stretched[:, head]) / np.linalg.norm(

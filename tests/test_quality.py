@@ -73,6 +73,19 @@ def test_the_suite_runs_and_writes_a_report(stand_in_model, tmp_path):
                      "planted_share": [[0.25] * 4] * bins}
     lines = "\n".join(quality._planted_lines(results, {}))
     assert "At walk speeds (1.2-2 m/s)" in lines and "At trot speeds (2-2.8 m/s)" in lines and "(100 frames)" in lines
+    # Without the mocap no path has the real dog's jitter beside it; with it, each path the real dog's
+    # at the path's own speeds: its bins' jitter weighted by the path's frames in them.
+    assert all(c["jitter_mocap_at_speeds"] is None for c in data["cases"].values())
+    dog = [10.0, 200.0, 1400.0, 2000.0, 1500.0, None]
+    results.mocap.update(clips=42, locomotion_frames=30_000, foot_sliding=0.17, jitter=161.0, jitter_by_speed=dog)
+    circle = next(r for r in results.cases if r.case.name == "circle")
+    frames = circle.jitter_frames
+    assert frames.sum() == len(circle.processed.positions) - 2 and frames[-1] == 0
+    expected = np.dot(frames[:-1], dog[:-1]) / frames[:-1].sum()
+    assert quality.mocap_jitter(results.mocap, circle) == pytest.approx(expected)
+    text = quality._markdown(results, {})
+    assert "the real dog at the path's speeds" in text
+    assert f"| {circle.case.title} | {circle.jitter_raw:.1f} | {circle.jitter:.1f} | {expected:.1f} (with: " in text
 
 
 def test_checks_state_the_margin():
@@ -105,6 +118,10 @@ def test_the_mocap_reference(tmp_path):
     # shared/data/README.md: "about 0.15 m/s over frames where the root moves faster than 0.3 m/s".
     assert 0.1 < reference["foot_sliding"] < 0.25
     assert reference["jitter"] > 0 and reference["locomotion_frames"] > 10_000
+    # The all-frame jitter is mostly the standing frames'; moving, the real dog's is ten times as high.
+    by_speed, frames = np.array(reference["jitter_by_speed"], float), np.array(reference["jitter_frames"])
+    assert np.dot(by_speed, frames) / frames.sum() == pytest.approx(reference["jitter"], rel=1e-9)
+    assert by_speed[0] < reference["jitter"] < 5 * reference["jitter"] < by_speed[2:].min()
     # The real dog plants each paw on about 0.26-0.34 of the walking frames, 0.10-0.21 trotting.
     walk, trot = quality.mocap_planted(reference).share[list(quality.motion_metrics.GAIT_BINS.values())]
     assert np.all((0.15 < walk) & (walk < 0.5)) and np.all((0.05 < trot) & (trot < 0.35)), reference["planted_share"]

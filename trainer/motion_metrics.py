@@ -353,16 +353,44 @@ def merge_planted(parts: list[PlantedShare]) -> PlantedShare:
 
 # --- smoothness and rigidity -------------------------------------------------------------------
 
+# The jitter's root speed bins: SPEED_BINS and one for standing, as the paths stop, sit and lie.
+JITTER_SPEED_BINS = (0.0,) + SPEED_BINS
+
+
+def acceleration_energy(positions: np.ndarray, fps: float) -> np.ndarray:
+    """(F - 2,) squared joint acceleration (m^2/s^4) at frames 1 .. F - 2: |p[f+1] - 2 p[f] +
+    p[f-1]|^2 fps^4, averaged over the joints of positions (F, J, 3)."""
+    a = np.diff(positions, 2, axis=0) * fps * fps
+    return np.sum(a * a, axis=-1).mean(axis=-1)
+
+
 def jitter(positions: np.ndarray, fps: float, mask: np.ndarray | None = None) -> float:
-    """Mean squared joint acceleration (m^2/s^4): |p[f+1] - 2 p[f] + p[f-1]|^2 fps^4, averaged
-    over joints and frames (frames where `mask` (F,) holds, if given)."""
+    """Mean squared joint acceleration (m^2/s^4), `acceleration_energy` averaged over frames
+    (frames where `mask` (F,) holds, if given)."""
     if len(positions) < 3:
         return 0.0
-    a = np.diff(positions, 2, axis=0) * fps * fps
-    energy = np.sum(a * a, axis=-1).mean(axis=-1)
+    energy = acceleration_energy(positions, fps)
     if mask is not None:
         energy = energy[np.asarray(mask)[1:-1]]
     return float(energy.mean()) if len(energy) else 0.0
+
+
+def jitter_by_speed(positions: np.ndarray, fps: float, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) frames and (B,) mean `acceleration_energy` in each of JITTER_SPEED_BINS of the root
+    speed (F,) in m/s (NaN where a bin is empty)."""
+    if len(positions) < 3:
+        return np.zeros(len(JITTER_SPEED_BINS) - 1, int), np.full(len(JITTER_SPEED_BINS) - 1, np.nan)
+    counts, means = means_by_speed(acceleration_energy(positions, fps)[:, None], speed[1:-1], JITTER_SPEED_BINS)
+    return counts, means[:, 0]
+
+
+def jitter_at_speeds(reference: np.ndarray, counts: np.ndarray) -> float:
+    """A reference's jitter (B,) by JITTER_SPEED_BINS (the real dog's) at the speeds of a motion
+    with `counts` (B,) frames in those bins: its bins' jitter weighted by the motion's frames,
+    over the bins the reference has. NaN when they share none."""
+    reference, counts = np.asarray(reference, float), np.asarray(counts, float)
+    known = np.isfinite(reference) & (counts > 0)
+    return float(reference[known] @ counts[known] / counts[known].sum()) if known.any() else np.nan
 
 
 def bone_length_error(positions: np.ndarray) -> float:

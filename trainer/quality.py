@@ -213,6 +213,7 @@ class CaseResult:
     penetration: float
     planted_raw: motion_metrics.PlantedShare  # the paws' planted share by speed, the network alone
     planted: motion_metrics.PlantedShare      # ... and with post-processing
+    jitter_frames: np.ndarray       # (B,) frames by motion_metrics.JITTER_SPEED_BINS of the root speed
 
 
 @dataclass
@@ -273,7 +274,9 @@ def measure_case(case: Case, raw) -> CaseResult:
                       penetration_raw=_penetration(raw, case.ground_height),
                       penetration=_penetration(processed, case.ground_height),
                       planted_raw=motion_metrics.motion_planted_by_speed(raw, case.ground_height),
-                      planted=motion_metrics.motion_planted_by_speed(processed, case.ground_height))
+                      planted=motion_metrics.motion_planted_by_speed(processed, case.ground_height),
+                      jitter_frames=motion_metrics.jitter_by_speed(processed.positions, processed.fps,
+                                                                   motion_metrics.root_speed(processed))[0])
 
 
 def run_suite(engine, quick: bool = False, mocap: dict | None | str = "auto", progress=None) -> Results:
@@ -407,12 +410,13 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
     key = hashlib.sha1(json.dumps([[f.name, f.stat().st_size, int(f.stat().st_mtime)] for f in files]
                                   + [motion_metrics.TURN_BINS[:-1], motion_metrics.SLIDING_HEIGHT, 3,
                                      motion_metrics.SPEED_BINS[:-1], motion_metrics.PLANTED_SPEED,
-                                     motion_metrics.PLANTED_HEIGHT]).encode()).hexdigest()[:16]
+                                     motion_metrics.PLANTED_HEIGHT, motion_metrics.JITTER_SPEED_BINS[:-1]]
+                                  ).encode()).hexdigest()[:16]
     cache = Path(cache_dir or Path(tempfile.gettempdir()) / "mann_authoring") / f"mocap_reference_{key}.json"
     if cache.exists():
         return json.loads(cache.read_text())
     frames = sliding_sum = jitter_sum = jitter_frames = 0.0
-    parts, planted = [], []
+    parts, planted, jitter_counts, jitter_sums = [], [], 0, 0.0
     for f in files:
         positions, _, facing_b, speed = clip_in_blender(read_grounded(f))
         sites = positions[:, motion_metrics.PAW_SITES]
@@ -420,10 +424,11 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
         moving = speed > motion_metrics.LOCOMOTION_SPEED
         frames += moving.sum()
         sliding_sum += summed[moving].sum()
-        a = np.diff(positions, 2, axis=0) * FPS * FPS
-        energy = np.sum(a * a, axis=-1).mean(axis=-1)
+        energy = motion_metrics.acceleration_energy(positions, FPS)
         jitter_sum += energy.sum()
         jitter_frames += len(energy)
+        counts, means = motion_metrics.jitter_by_speed(positions, FPS, speed)
+        jitter_counts, jitter_sums = jitter_counts + counts, jitter_sums + np.nan_to_num(means) * counts
         turning = motion_metrics._turning(motion_metrics._smooth(facing_b, motion_metrics.TURN_SMOOTHING * FPS), FPS)
         parts.append(motion_metrics.sliding_by_turning(summed, turning, moving))
         planted.append(motion_metrics.planted_by_speed(motion_metrics.planted(sites, FPS, sites[..., 2]), speed))
@@ -435,7 +440,11 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
                  "sliding_by_turning": motion_metrics.json_numbers(binned.mean),
                  "frames_by_turning": [int(c) for c in binned.counts],
                  "speed_bins": [float(e) for e in standing.edges[:-1]], "planted_frames": [int(c) for c in standing.counts],
-                 "planted_share": motion_metrics.json_numbers(standing.share)}
+                 "planted_share": motion_metrics.json_numbers(standing.share),
+                 "jitter_speed_bins": [float(e) for e in motion_metrics.JITTER_SPEED_BINS[:-1]],
+                 "jitter_frames": [int(c) for c in jitter_counts],
+                 "jitter_by_speed": motion_metrics.json_numbers(
+                     np.where(jitter_counts > 0, jitter_sums / np.maximum(jitter_counts, 1), np.nan))}
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(reference))
     return reference
@@ -596,6 +605,7 @@ def results_json(results: Results) -> dict:
             "foot_sliding_raw": r.sliding_raw.total, "foot_sliding": r.sliding.total,
             "foot_sliding_per_paw": dict(zip(skeleton.CONTACT_SITES, r.sliding.per_paw.tolist())),
             "styles": [asdict(s) for s in r.styles], "jitter_raw": r.jitter_raw, "jitter": r.jitter,
+            "jitter_mocap_at_speeds": mocap_jitter(results.mocap, r),
             "bone_length_error_m": r.bone_error, "penetration_raw_m": r.penetration_raw, "penetration_m": r.penetration}
     return {"model": results.model, "stand_in": results.stand_in, "quick": results.quick,
             "checks": [{**asdict(c), "passed": c.passed, "margin": c.margin} for c in results.checks],
@@ -621,6 +631,16 @@ def mocap_planted(mocap: dict | None) -> motion_metrics.PlantedShare | None:
         return None
     share = np.array([[np.nan if v is None else v for v in row] for row in mocap["planted_share"]])
     return motion_metrics.PlantedShare(tuple(mocap["speed_bins"]) + (np.inf,), np.array(mocap["planted_frames"]), share)
+
+
+def mocap_jitter(mocap: dict | None, result: CaseResult) -> float | None:
+    """The real dog's jitter at a path's root speeds (`motion_metrics.jitter_at_speeds`): the yardstick
+    for the path's, where the mocap's mean over all its frames is mostly standing, sitting and lying."""
+    if not mocap or "jitter_by_speed" not in mocap:
+        return None
+    value = motion_metrics.jitter_at_speeds([np.nan if v is None else v for v in mocap["jitter_by_speed"]],
+                                            result.jitter_frames)
+    return value if np.isfinite(value) else None
 
 
 def _suite_sliding(results: Results, processed: bool) -> motion_metrics.BinnedSliding:
@@ -750,10 +770,16 @@ def _markdown(results: Results, plots: dict) -> str:
 
     lines += ["", "## Smoothness and rigidity", "",
               "Jitter: mean squared joint acceleration (m^2/s^4) over all joints and frames"
-              + (f"; the real mocap: {mocap['jitter']:.1f}." if mocap else "."), "",
-              "| path | jitter without post-processing | with | bone-length error |", "|---|---|---|---|"]
+              + (f"; the real mocap: {mocap['jitter']:.1f} over all its frames, most of them standing, sitting "
+                 "or lying, so each path is also set beside the real dog at the path's own root speeds (the "
+                 "mocap's jitter in each speed bin, weighted by the path's frames in it)." if mocap else "."), "",
+              "| path | jitter without post-processing | with | the real dog at the path's speeds | "
+              "bone-length error |", "|---|---|---|---|---|"]
     for r in results.cases:
-        lines.append(f"| {r.case.title} | {r.jitter_raw:.1f} | {r.jitter:.1f} | {r.bone_error * 1000:.4f} mm |")
+        dog = mocap_jitter(mocap, r)
+        shown = "-" if dog is None else f"{dog:.1f} (with: {r.jitter / dog:.2f}x)"
+        lines.append(f"| {r.case.title} | {r.jitter_raw:.1f} | {r.jitter:.1f} | {shown} | "
+                     f"{r.bone_error * 1000:.4f} mm |")
     if results.stability:
         lines += ["", "## Stability", "", ", ".join(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}"
                                                     for k, v in results.stability.items())]
