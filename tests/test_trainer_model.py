@@ -24,7 +24,7 @@ from blender_addon.core import rollout as core_rollout  # noqa: E402
 from blender_addon.core.skeleton import BONE_INDEX, CONTACT_SITES  # noqa: E402
 from trainer import export as export_module  # noqa: E402
 from trainer.dataset import Dataset, DatasetError, clip_features, rollout_starts  # noqa: E402
-from trainer.config import (PRESETS, ROLLOUT_FEEDBACK, CheckpointError, ConfigError, ExportError,  # noqa: E402
+from trainer.config import (PRECISIONS, PRESETS, ROLLOUT_FEEDBACK, CheckpointError, ConfigError, ExportError,  # noqa: E402
                             TrainConfig, load_config, replace_settings)
 from trainer.bvh import read_bvh  # noqa: E402
 from trainer.footfalls import pose_step  # noqa: E402
@@ -574,6 +574,24 @@ def test_rollout_training_lowers_the_loss(tmp_path):
     with pytest.raises(DatasetError) as too_long:
         train(tiny_config(rollout_steps=32), write_dataset(tmp_path / "random.npz"), tmp_path / "bad", resume=False)
     assert one_sentence(too_long.value) and not (tmp_path / "bad").exists()
+
+
+def test_bfloat16_products_learn_as_float32_does(tmp_path):
+    dataset = write_sequence_dataset(tmp_path / "seq.npz")
+    settings = dict(carry_forward=1.0, rollout_steps=4, epochs=4, learning_rate=3e-3)
+    runs = {p: train(tiny_config(precision=p, **settings), dataset, tmp_path / p, resume=False) for p in PRECISIONS}
+    states = {p: load_checkpoint(tmp_path / p / "last.pt")["model"] for p in PRECISIONS}
+    # The products were rounded (other weights), the weights kept in float32 ...
+    assert not torch.allclose(states["float32"]["expert0_w"], states["bfloat16"]["expert0_w"], atol=1e-6)
+    assert all(v.dtype != torch.bfloat16 for v in states["bfloat16"].values())
+    # ... and the run learns as far.
+    assert runs["bfloat16"]["val_loss"] == pytest.approx(runs["float32"]["val_loss"], rel=0.05)
+    # How a run computes, not what: a resumed run may change it.
+    more = train(tiny_config(precision="float32", **{**settings, "epochs": 5}), dataset, tmp_path / "bfloat16")
+    assert load_checkpoint(tmp_path / "bfloat16" / "last.pt")["epoch"] == 5 and math.isfinite(more["val_loss"])
+    with pytest.raises(ConfigError) as bad:
+        tiny_config(precision="float16")
+    assert one_sentence(bad.value) and "bfloat16" in str(bad.value)
 
 
 def test_the_yardstick_floors_a_column_nearly_constant_on_the_evaluated_frames():

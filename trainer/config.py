@@ -25,6 +25,7 @@ from blender_addon.core.mann_model import GATING_HIDDEN
 MIN_STD = 1e-6
 SLIDE_PAWS = ("data", "contact")  # TrainConfig.slide_paws
 ROLLOUT_FEEDBACK = ("prediction", "pose_step")  # TrainConfig.rollout_feedback, evaluate --rollout-feedback
+PRECISIONS = ("float32", "bfloat16")  # TrainConfig.precision
 
 
 class ConfigError(MannError, ValueError):
@@ -119,6 +120,10 @@ class TrainConfig:
     # running
     device: str = "auto"                 # auto (cuda if available) | cpu | cuda | cuda:N
     threads: int = 0                     # CPU intra-op threads, 0 = torch's default; batching needs no workers
+    # The training step's matrix products: float32, or bfloat16 (torch.autocast; the weights, the
+    # optimiser, the losses and the validation stay float32). On a CPU with AVX512-BF16 or AMX, or
+    # a recent GPU, bfloat16 products run several times as fast (this 2-core EPYC: about 3x).
+    precision: str = "float32"
     eval_batch_size: int = 8192
     checkpoint_every: int = 1            # epochs between last.pt writes (best.pt whenever it improves)
     out_dir: str = "out/train"
@@ -166,6 +171,7 @@ class TrainConfig:
         need(self.checkpoint_every >= 1, f"checkpoint_every must be at least 1, not {self.checkpoint_every}.")
         need(self.eval_batch_size >= 1, f"eval_batch_size must be at least 1, not {self.eval_batch_size}.")
         need(self.threads >= 0, f"threads must not be negative, not {self.threads}.")
+        need(self.precision in PRECISIONS, f"precision must be one of {', '.join(PRECISIONS)}, not '{self.precision}'.")
         need(self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"),
              f"device must be auto, cpu, cuda or cuda:N, not '{self.device}'.")
         return self
@@ -179,7 +185,8 @@ class TrainConfig:
 
 
 # Settings that only say how to run, so a resumed run may change them.
-RUN_SETTINGS = ("epochs", "device", "threads", "eval_batch_size", "checkpoint_every", "out_dir", "progress")
+RUN_SETTINGS = ("epochs", "device", "threads", "precision", "eval_batch_size", "checkpoint_every", "out_dir",
+                "progress")
 
 # Larger batches for speed. Adam's step size should grow about with the square root of
 # the batch, so the learning rate does; the normalised weight decay adapts to the number

@@ -536,6 +536,11 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             print(f"training on {len(train_rows)} rows ({batches} batches of {config.batch_size}), validating on "
                   f"{len(val_rows)} rows of {len(val_groups)} clips, device {device}, {dist.world} process(es)")
     local_batch = config.batch_size // dist.world
+    low_precision = config.precision == "bfloat16"
+
+    def predict(x):
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=low_precision):
+            return net(x).float()
     for epoch in range(start, config.epochs):
         torch.manual_seed(epoch_seed(config.seed, epoch, dist.rank))  # dropout masks
         shuffle = torch.Generator().manual_seed(epoch_seed(config.seed, epoch))
@@ -558,7 +563,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             offset = trajectory_offset(len(rows), config.trajectory_noise, device) if config.trajectory_noise else None
             if offset is not None:
                 x = x + offset
-            prediction = net(x)
+            prediction = predict(x)
             target = (moved_target(rows, x, offset) if config.input_noise > 0 or offset is not None else
                       y_train[rows])
             loss = scaled_mse(prediction, target, train_loss_scale)
@@ -571,7 +576,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                     x = fed_back_input(model, x_train[rows] if offset is None else x_train[rows] + offset, x,
                                        prediction, raw, motion if config.rollout_feedback == "pose_step" else None)
                     motion = raw[:, OUTPUT.root].detach() if uses_motion else None
-                    prediction = net(x)
+                    prediction = predict(x)
                     loss = loss + scaled_mse(prediction, moved_target(rows, x, offset), train_loss_scale)
                 else:
                     motion = arrival[rows] if uses_motion else None
