@@ -118,10 +118,10 @@ def test_the_mocap_reference(tmp_path):
     # shared/data/README.md: "about 0.15 m/s over frames where the root moves faster than 0.3 m/s".
     assert 0.1 < reference["foot_sliding"] < 0.25
     assert reference["jitter"] > 0 and reference["locomotion_frames"] > 10_000
-    # The all-frame jitter is mostly the standing frames'; moving, the real dog's is ten times as high.
+    # The all-frame jitter is mostly the standing frames'; at a walk and faster the real dog's is
+    # over five times as high.
     by_speed, frames = np.array(reference["jitter_by_speed"], float), np.array(reference["jitter_frames"])
-    assert np.dot(by_speed, frames) / frames.sum() == pytest.approx(reference["jitter"], rel=1e-9)
-    assert by_speed[0] < reference["jitter"] < 5 * reference["jitter"] < by_speed[2:].min()
+    assert frames[0] > frames.sum() / 2 and by_speed[0] < reference["jitter"] < 5 * reference["jitter"] < by_speed[2:].min()
     # The real dog plants each paw on about 0.26-0.34 of the walking frames, 0.10-0.21 trotting.
     walk, trot = quality.mocap_planted(reference).share[list(quality.motion_metrics.GAIT_BINS.values())]
     assert np.all((0.15 < walk) & (walk < 0.5)) and np.all((0.05 < trot) & (trot < 0.35)), reference["planted_share"]

@@ -122,7 +122,8 @@ class TrainConfig:
     threads: int = 0                     # CPU intra-op threads, 0 = torch's default; batching needs no workers
     # The training step's matrix products: float32, or bfloat16 (torch.autocast; the weights, the
     # optimiser, the losses and the validation stay float32). On a CPU with AVX512-BF16 or AMX, or
-    # a recent GPU, bfloat16 products run several times as fast (this 2-core EPYC: about 3x).
+    # a recent GPU, bfloat16 products run several times as fast (a wolf preset epoch on this
+    # 2-core EPYC: about 2.5x).
     precision: str = "float32"
     eval_batch_size: int = 8192
     checkpoint_every: int = 1            # epochs between last.pt writes (best.pt whenever it improves)

@@ -415,7 +415,7 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
     cache = Path(cache_dir or Path(tempfile.gettempdir()) / "mann_authoring") / f"mocap_reference_{key}.json"
     if cache.exists():
         return json.loads(cache.read_text())
-    frames = sliding_sum = jitter_sum = jitter_frames = 0.0
+    frames = sliding_sum = 0.0
     parts, planted, jitter_counts, jitter_sums = [], [], 0, 0.0
     for f in files:
         positions, _, facing_b, speed = clip_in_blender(read_grounded(f))
@@ -424,9 +424,6 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
         moving = speed > motion_metrics.LOCOMOTION_SPEED
         frames += moving.sum()
         sliding_sum += summed[moving].sum()
-        energy = motion_metrics.acceleration_energy(positions, FPS)
-        jitter_sum += energy.sum()
-        jitter_frames += len(energy)
         counts, means = motion_metrics.jitter_by_speed(positions, FPS, speed)
         jitter_counts, jitter_sums = jitter_counts + counts, jitter_sums + np.nan_to_num(means) * counts
         turning = motion_metrics._turning(motion_metrics._smooth(facing_b, motion_metrics.TURN_SMOOTHING * FPS), FPS)
@@ -435,7 +432,8 @@ def mocap_reference(directory: str | os.PathLike | None = None, cache_dir: str |
     binned = motion_metrics.merge_bins(parts)
     standing = motion_metrics.merge_planted(planted)
     reference = {"clips": len(files), "locomotion_frames": int(frames),
-                 "foot_sliding": float(sliding_sum / max(frames, 1)), "jitter": float(jitter_sum / max(jitter_frames, 1)),
+                 "foot_sliding": float(sliding_sum / max(frames, 1)),
+                 "jitter": float(jitter_sums.sum() / max(jitter_counts.sum(), 1)),
                  "turn_bins": [float(e) for e in binned.edges[:-1]],
                  "sliding_by_turning": motion_metrics.json_numbers(binned.mean),
                  "frames_by_turning": [int(c) for c in binned.counts],
