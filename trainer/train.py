@@ -649,34 +649,3 @@ def train_command(dataset: str | os.PathLike, out: str | os.PathLike | None = No
     config = load_config(config_file, overrides, preset)
     return train(config, dataset, out or config.out_dir, resume=resume)
 
-
-def measure_throughput(experts: int = 8, hidden: int = 512, batch_size: int = 32, seconds: float = 2.0,
-                       trials: int = 3, threads: int = 0, device: str = "cpu") -> float:
-    """Training samples/s (gather, forward, backward, AdamW step) on random data: the best of
-    `trials` timings, as other processes on a shared machine only ever slow it down."""
-    if threads:
-        torch.set_num_threads(threads)
-    dev = resolve_device(device)
-    model = MANN(experts, hidden, seed=0).to(dev).train()
-    optimiser, scheduler = make_optimiser(model, TrainConfig(batch_size=batch_size), 1000)
-    x = torch.randn(max(batch_size * 8, 4096), INPUT_DIM, device=dev)
-    y = torch.randn(len(x), OUTPUT_DIM, device=dev)
-
-    def step(i):
-        rows = torch.randint(len(x), (batch_size,), device=dev)
-        loss = F.mse_loss(model(x[rows]), y[rows])
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
-        scheduler.step(i / 1000)
-        return loss
-    for i in range(3):
-        step(i)
-    best = 0.0
-    for _ in range(trials):
-        done, began = 0, time.perf_counter()
-        while time.perf_counter() - began < seconds:
-            step(done).item()  # .item(): wait for a GPU to finish
-            done += 1
-        best = max(best, done * batch_size / (time.perf_counter() - began))
-    return best
