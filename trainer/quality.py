@@ -627,7 +627,7 @@ def mocap_planted(mocap: dict | None) -> motion_metrics.PlantedShare | None:
     """The mocap reference's planted shares by speed, where it has them."""
     if not mocap or "planted_share" not in mocap:
         return None
-    share = np.array([[np.nan if v is None else v for v in row] for row in mocap["planted_share"]])
+    share = np.array(mocap["planted_share"], dtype=float)  # JSON's None (no frames in a bin) as NaN
     return motion_metrics.PlantedShare(tuple(mocap["speed_bins"]) + (np.inf,), np.array(mocap["planted_frames"]), share)
 
 
@@ -636,8 +636,7 @@ def mocap_jitter(mocap: dict | None, result: CaseResult) -> float | None:
     for the path's, where the mocap's mean over all its frames is mostly standing, sitting and lying."""
     if not mocap or "jitter_by_speed" not in mocap:
         return None
-    value = motion_metrics.jitter_at_speeds([np.nan if v is None else v for v in mocap["jitter_by_speed"]],
-                                            result.jitter_frames)
+    value = motion_metrics.jitter_at_speeds(np.array(mocap["jitter_by_speed"], dtype=float), result.jitter_frames)
     return value if np.isfinite(value) else None
 
 
