@@ -100,6 +100,27 @@ def test_a_smoother_future_leaves_the_root_the_past_and_the_pose_alone():
     assert np.allclose(traj_s.pos[1:, 6:], out.traj.pos[:-1]) and np.allclose(traj_s.dir[1:, 6:], out.traj.dir[:-1])
 
 
+def test_a_smoother_future_keeps_the_bends():
+    """The future's smoothing keeps a circle's radius, where a plain Gaussian over as many frames
+    pulls it in by about (speed x sigma)^2 / (2 radius): the bends the network learns to follow are
+    the authored path's, not tighter ones."""
+    radius, speed, sigma = 2.5, 1.3, 20.0
+    clip = walking_in_a_circle(frames=900, radius=radius, speed=speed)
+    middle = slice(150, -150)
+
+    def radii(root):
+        return np.linalg.norm(root[middle] - [radius, 0.0], axis=-1)
+    exact = radii(root_trajectory(clip, 0.0)[0])
+    plain = radii(root_trajectory(clip, sigma)[0])
+    kept = radii(root_trajectory(clip, sigma, keep_bends=True)[0])
+    pulled_in = (speed * sigma / FPS) ** 2 / (2 * radius)
+    assert np.median(exact - plain) == pytest.approx(pulled_in, rel=0.1)
+    assert np.abs(kept - exact).max() < 0.1 * pulled_in
+    (traj, _), (traj_s, _) = (decode_input(clip_features(clip, FeatureOptions(future_smoothing=f))[0])
+                              for f in (0.0, sigma))
+    assert np.abs(traj_s.pos[middle, 7:] - traj.pos[middle, 7:]).max() < 0.1 * pulled_in
+
+
 def test_travel_directions_follow_the_path_not_the_body(tmp_path):
     """future_directions "travel": the future samples point where the root goes (an authored
     path's tangent), not where the body faces; standing still they are the facing; the past

@@ -70,7 +70,8 @@ def _feature_arguments(parser: argparse.ArgumentParser, note: str = "") -> None:
                              f"default {ROOT_SMOOTHING:g}, which keeps the hips' sway with the gait){note}")
     parser.add_argument("--future-smoothing", type=_root_smoothing, default=0.0, metavar="FRAMES",
                         help="take the trajectory's future samples from the root smoothed over this many frames, "
-                             f"as an authored path's future has no gait sway (default 0: the root's own){note}")
+                             "keeping its bends, as an authored path's future has bends but no gait sway "
+                             f"(default 0: the root's own){note}")
     parser.add_argument("--future-directions", choices=FUTURE_DIRECTIONS, default="facing",
                         help="the future samples' directions: the root's facing (default) or its direction of "
                              f"travel, as an authored path's tangent{note}")

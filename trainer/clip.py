@@ -40,14 +40,21 @@ class Clip:
 ROOT_SMOOTHING = 2.0
 
 
-def root_trajectory(clip: Clip, smoothing_frames: float = ROOT_SMOOTHING) -> tuple[np.ndarray, np.ndarray]:
+def root_trajectory(clip: Clip, smoothing_frames: float = ROOT_SMOOTHING,
+                    keep_bends: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The root of every frame: the hips' ground projection (F, 2) as network (x, z),
     and the facing (F, 2) on the ground, both smoothed over `smoothing_frames` (sigma).
+    keep_bends: the hips smoothed by 2 G(x) - G(G(x)) instead of G(x): a Gaussian pulls a bend's
+    points toward its centre by about (speed x sigma)^2 / (2 radius) (3.7 cm on a 2.5 m circle at
+    1.3 m/s and sigma 20, 30 cm on the canter's bends), which this leaves to the fourth order; the
+    gait's sway goes as before.
 
     The facing blends two estimates, each weighted by how level its axis is: the
     hips' tail-to-head axis (vertical when the dog sits up or begs) and the
     forward implied by the hips' left axis (vertical when it lies on its side)."""
     hips = _smooth_path(clip.positions[:, 0], smoothing_frames)
+    if keep_bends:
+        hips = 2 * hips - _smooth_path(hips, smoothing_frames)
     along_spine = clip.rotations[:, 0] @ HIPS_FORWARD_AXIS
     from_side = np.cross(clip.rotations[:, 0] @ HIPS_LEFT_AXIS, UP)
     forward = smooth(along_spine + from_side, smoothing_frames)

@@ -49,7 +49,7 @@ class FeatureOptions:
     """How a clip's root and trajectory samples are made (`prepare`'s options, kept in the dataset)."""
     root_smoothing: float = ROOT_SMOOTHING  # frames (Gaussian sigma) of the root's smoothing (clip.root_trajectory)
     # The future samples (input and output) from the root smoothed over this many frames instead,
-    # as an authored path's future has no gait sway (0: the root's own).
+    # keeping its bends, as an authored path's future has bends but no gait sway (0: the root's own).
     future_smoothing: float = 0.0
     # The future samples' directions: the root's facing, or its direction of travel (as an
     # authored path's tangent; under TRAVEL_DIRECTION_SPEED blended toward the facing).
@@ -179,11 +179,12 @@ def _travel_directions(root: np.ndarray, facing: np.ndarray) -> np.ndarray:
     return normalize((1.0 - moving) * facing + moving * velocity / np.maximum(speed, 1e-9), fallback=(0.0, 1.0))
 
 
-def _padded_root(clip: Clip, smoothing: float, styles: np.ndarray,
-                 directions: str = "facing") -> tuple[np.ndarray, np.ndarray, dict]:
-    """The clip's root and facing smoothed over `smoothing` frames, and its trajectory quantities
-    (directions: FeatureOptions.future_directions) padded by PAD reflected frames at each end."""
-    root, facing = root_trajectory(clip, smoothing)
+def _padded_root(clip: Clip, smoothing: float, styles: np.ndarray, directions: str = "facing",
+                 keep_bends: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The clip's root and facing smoothed over `smoothing` frames (keep_bends: clip.root_trajectory),
+    and its trajectory quantities (directions: FeatureOptions.future_directions) padded by PAD
+    reflected frames at each end."""
+    root, facing = root_trajectory(clip, smoothing, keep_bends)
     heading = facing if directions == "facing" else _travel_directions(root, facing)
     return root, facing, {"pos": _reflect_pad(root, True), "dir": _reflect_pad(heading, False),
                           "vel": _reflect_pad(root_velocity(root), False), "speed": _reflect_pad(_speed(root), False),
@@ -200,7 +201,7 @@ def clip_features(clip: Clip, options: FeatureOptions = FeatureOptions()) -> tup
     future_pad = pad
     if options.future_smoothing or options.future_directions != "facing":
         future_pad = _padded_root(clip, options.future_smoothing or options.root_smoothing, styles,
-                                  options.future_directions)[2]
+                                  options.future_directions, keep_bends=bool(options.future_smoothing))[2]
     velocities = np.diff(clip.positions, axis=0, prepend=clip.positions[:1]) * FPS
     velocities[0] = velocities[1]
 
