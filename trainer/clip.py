@@ -7,6 +7,7 @@ import numpy as np
 
 from blender_addon.core.features import FPS, NUM_STYLES
 from blender_addon.core.rotations import normalize
+from blender_addon.core.skeleton import mirror_pose
 from blender_addon.core.smoothing import gaussian_smooth as smooth
 
 # In the MANN dog BVH the hips' local -X axis points from the tail toward the head
@@ -80,7 +81,6 @@ def root_velocity(root: np.ndarray) -> np.ndarray:
 
 def mirror_clip(clip: Clip) -> Clip:
     """The left/right mirror image of a whole clip (world x -> -x), doubling the data."""
-    from blender_addon.core.skeleton import mirror_pose
     positions, rotations = mirror_pose(clip.positions, clip.rotations)
     return Clip(clip.name + "~mirror", positions, rotations, clip.styles, not clip.mirrored, clip.source,
                 dict(clip.meta))

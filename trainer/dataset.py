@@ -32,6 +32,7 @@ from blender_addon.core.skeleton import CONTACT_INDICES
 
 from . import bvh, labels
 from .clip import ROOT_SMOOTHING, Clip, mirror_clip, root_trajectory, root_velocity
+from .ik_styles import synthesize_styles
 
 PAD = BUFFER_ROOT       # frames of reflected trajectory beyond each end
 
@@ -265,7 +266,6 @@ def _clip_rows(args) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     clip = load_clip(path, labels_dir)
     variants = [clip]
     if ik_styles:
-        from .ik_styles import synthesize_styles
         variants += synthesize_styles(clip, clip.styles, np.random.default_rng([seed, zlib.crc32(clip.name.encode())]))
     if mirror:
         variants += [mirror_clip(v) for v in variants]
