@@ -24,7 +24,7 @@ import numpy as np
 from blender_addon.core.control_signal import ground3, root_matrix, to_local, yaw_between
 from blender_addon.core.errors import MannError
 from blender_addon.core.features import (BoneState, FPS, NUM_FUTURE_SAMPLES, NUM_SAMPLES, NUM_STYLES, Output,
-                                         ROOT_SAMPLE, SAMPLE_BUFFER_INDICES, SAMPLE_STRIDE, BUFFER_ROOT, Trajectory,
+                                         ROOT_SAMPLE, SAMPLE_BUFFER_INDICES, BUFFER_ROOT, Trajectory,
                                          encode_input, encode_output, CONTACT_HEIGHT, CONTACT_SPEED, INPUT,
                                          INPUT_DIM, OUTPUT, OUTPUT_DIM)
 from blender_addon.core.rotations import normalize
