@@ -16,7 +16,7 @@ from blender_addon.core.errors import MannError  # noqa: E402
 from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, FPS,  # noqa: E402
                                          GATING_INPUTS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES, OUTPUT, OUTPUT_DIM,
                                          ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
-                                         output_quantities)
+                                         input_names, output_quantities)
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
 from blender_addon.core.onnx_format import read_model, write_model  # noqa: E402
@@ -32,10 +32,10 @@ from trainer.evaluate import baseline_prediction, evaluate, rollout_footfalls  #
 from trainer.quality import mocap_directory  # noqa: E402
 from trainer.export import export  # noqa: E402
 from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
-from trainer.motion_metrics import PLANTED_SPEED  # noqa: E402
-from trainer.train import (STANCE_POSITION_UNIT, arrival_motion, carry_matrix, fed_back_input,  # noqa: E402
+from trainer.motion_metrics import PLANTED_SPEED, SPEED_BINS  # noqa: E402
+from trainer.train import (ROOT_SPEED_INPUT, STANCE_POSITION_UNIT, arrival_motion, carry_matrix, fed_back_input,  # noqa: E402
                            load_checkpoint, model_from_checkpoint, normalisation, slide_error, stance_error,
-                           stance_targets, train, trajectory_offset, _FUTURE_FOLLOWS)
+                           stance_targets, train, trajectory_offset, window_weights, _FUTURE_FOLLOWS)
 from test_dataset import walking_in_a_circle  # noqa: E402
 
 GROUPS = 6
@@ -610,12 +610,28 @@ def test_the_yardstick_floors_a_column_nearly_constant_on_the_evaluated_frames()
 
 
 def test_style_balance_draws_rare_styles_more_often():
-    from trainer.train import style_weights
     styles = np.eye(NUM_STYLES, dtype=np.float32)[[1] * 90 + [4] * 10]  # 90 % move, 10 % stand
-    assert np.all(style_weights(styles, 0.0) == 1.0)
-    w = style_weights(styles, 0.5)
+    rows = np.zeros((100, INPUT_DIM), np.float32)
+    assert np.all(window_weights(rows, styles, 0.0, 0.0) == 1.0)
+    w = window_weights(rows, styles, 0.5, 0.0)
     stand_share = w[90:].sum() / w.sum()
     assert stand_share == pytest.approx(np.sqrt(0.1) / (np.sqrt(0.1) + np.sqrt(0.9)))  # 0.25 instead of 0.1
+
+
+def test_speed_balance_draws_rare_speeds_more_often():
+    styles = np.eye(NUM_STYLES, dtype=np.float32)[[1] * 100]
+    rows = np.zeros((100, INPUT_DIM), np.float32)
+    rows[:, ROOT_SPEED_INPUT] = np.r_[np.full(80, 0.1), np.full(15, 1.5), np.full(5, 2.4)]  # idle, walk, trot
+    assert input_names()[ROOT_SPEED_INPUT] == "traj6.speed" and SPEED_BINS[1:3] == (1.2, 2.0)
+    assert np.all(window_weights(rows, styles, 0.0, 0.0) == 1.0)
+    w = window_weights(rows, styles, 0.0, 0.5)
+    shares = np.array([w[:80].sum(), w[80:95].sum(), w[95:].sum()]) / w.sum()
+    np.testing.assert_allclose(shares, np.sqrt([0.8, 0.15, 0.05]) / np.sqrt([0.8, 0.15, 0.05]).sum())
+    # With both, a row's weight is the product of its style's and its speed's.
+    stand = styles.copy()
+    stand[:10] = np.eye(NUM_STYLES)[4]
+    both = window_weights(rows, stand, 0.5, 0.5)
+    np.testing.assert_allclose(both, window_weights(rows, stand, 0.5, 0.0) * w)
 
 
 def test_fine_tuning_starts_from_a_checkpoints_function(trained, dataset, tmp_path):

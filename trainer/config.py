@@ -86,6 +86,10 @@ class TrainConfig:
     # 0 draws every window alike; 0.5 draws standing on the hind legs (under 2 % of the data)
     # about 5x as often as its share. Epochs keep their length.
     style_balance: float = 0.0
+    # The same for the root's speed (the root sample's speed input, in motion_metrics.SPEED_BINS
+    # and one bin below their first edge), on top of style_balance: walking and trotting are
+    # about 3 % of the rows, and 0.5 draws them about 4x as often.
+    speed_balance: float = 0.0
     # A factor on each named output quantity's share of the loss (default 1 each).
     loss_weights: dict[str, float] = field(default_factory=dict)
     # Weight of the stance loss (train.stance_error) at every rollout step: paws the data has
@@ -157,6 +161,7 @@ class TrainConfig:
         need(self.rollout_feedback in ROLLOUT_FEEDBACK,
              f"rollout_feedback must be one of {', '.join(ROLLOUT_FEEDBACK)}, not '{self.rollout_feedback}'.")
         need(self.style_balance >= 0, f"style_balance must not be negative, not {self.style_balance}.")
+        need(self.speed_balance >= 0, f"speed_balance must not be negative, not {self.speed_balance}.")
         need(self.stance_loss >= 0, f"stance_loss must not be negative, not {self.stance_loss}.")
         need(self.slide_loss >= 0, f"slide_loss must not be negative, not {self.slide_loss}.")
         need(self.slide_paws in SLIDE_PAWS,

@@ -34,13 +34,13 @@ from blender_addon.core.errors import MannError
 from blender_addon.core.features import (BONE_WIDTH, FPS, GATING_INPUTS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES,
                                          NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
-                                         output_quantities)
+                                         input_names, output_quantities)
 from blender_addon.core.mann_model import NUM_LAYERS, read_mann_weights
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError, rollout_starts
 from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, pose_step, stance_targets
 from .model import MANN, from_mann_weights
-from .motion_metrics import PLANTED_SPEED
+from .motion_metrics import PLANTED_SPEED, SPEED_BINS
 
 CHECKPOINT_FORMAT = "mann-trainer-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -224,12 +224,22 @@ def plot_losses(out: Path, metrics: list[dict]) -> None:
 
 # --------------------------------------------------------------------------- rollouts
 
-def style_weights(styles: np.ndarray, balance: float) -> np.ndarray:
-    """(N,) float64 drawing weights of rows with these (N, 9) style weights: each row's
-    (argmax) style's share of the rows to the power -balance."""
-    style = styles.argmax(axis=1)
-    share = np.bincount(style, minlength=NUM_STYLES) / max(len(style), 1)
-    return np.power(share[style], -balance) if len(style) else np.zeros(0)
+ROOT_SPEED_INPUT = input_names().index(f"traj{ROOT_SAMPLE}.speed")  # the path length over the next second
+
+
+def _share_weights(kinds: np.ndarray, count: int, balance: float) -> np.ndarray:
+    """(N,) float64: each row's kind's share of the rows to the power -balance."""
+    share = np.bincount(kinds, minlength=count) / max(len(kinds), 1)
+    return np.power(share[kinds], -balance)
+
+
+def window_weights(rows: np.ndarray, styles: np.ndarray, style_balance: float, speed_balance: float) -> np.ndarray:
+    """(N,) float64 drawing weights of windows starting at these input rows (N, 516) with these
+    (N, 9) style weights: the (argmax) style's share of them to the power -style_balance, times
+    the root speed bin's to the power -speed_balance."""
+    speed_bin = np.digitize(rows[:, ROOT_SPEED_INPUT], SPEED_BINS[:-1])
+    return (_share_weights(styles.argmax(axis=1), NUM_STYLES, style_balance)
+            * _share_weights(speed_bin, len(SPEED_BINS), speed_balance))
 
 
 def carry_matrix(config: TrainConfig) -> np.ndarray:
@@ -462,7 +472,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise ConfigError(f"batch_size // rollout_steps = {windows} rollouts per batch do not split evenly "
                           f"over {dist.world} processes.")
     starts = rollout_starts(data.continues()[train_rows], config.rollout_steps)
-    start_weights = torch.from_numpy(style_weights(data.styles[train_rows][starts], config.style_balance))
+    start_weights = torch.from_numpy(window_weights(data.X[train_rows[starts]], data.styles[train_rows[starts]],
+                                                    config.style_balance, config.speed_balance))
     if len(starts) < batches * windows:
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
                            "lower rollout_steps.")
@@ -544,8 +555,9 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     for epoch in range(start, config.epochs):
         torch.manual_seed(epoch_seed(config.seed, epoch, dist.rank))  # dropout masks
         shuffle = torch.Generator().manual_seed(epoch_seed(config.seed, epoch))
-        order = (torch.randperm(len(starts), generator=shuffle)[:batches * windows] if config.style_balance == 0 else
-                 torch.multinomial(start_weights, batches * windows, replacement=True, generator=shuffle))
+        balanced = config.style_balance or config.speed_balance
+        order = (torch.multinomial(start_weights, batches * windows, replacement=True, generator=shuffle) if balanced
+                 else torch.randperm(len(starts), generator=shuffle)[:batches * windows])
         # Every rank draws the same order and takes its own share of each global batch.
         order = torch.from_numpy(starts)[order].view(batches, windows)[:, dist.rank::dist.world]
         order = order.to(device)
