@@ -44,8 +44,9 @@ def test_consecutive_samples_agree():
 def test_the_run_time_update_reproduces_the_clip_from_true_outputs(root_smoothing):
     """Decoding Y(t) with the engine's own root and pose updates lands on frame t + 1."""
     clip = walking_in_a_circle()
-    root, facing = root_trajectory(clip, root_smoothing)
-    _, y, _ = clip_features(clip, FeatureOptions(root_smoothing=root_smoothing))
+    options = FeatureOptions(root_smoothing=root_smoothing)
+    root, facing = root_trajectory(clip, root_smoothing, options.root_keeps_bends)
+    _, y, _ = clip_features(clip, options)
     out = decode_output(y.astype(np.float64))
     t = np.arange(1, clip.frames - 1)
     new_root = root[t] + to_world(out.root[:, [0, 2]] / FPS, facing[t])
@@ -119,6 +120,11 @@ def test_a_smoother_future_keeps_the_bends():
     (traj, _), (traj_s, _) = (decode_input(clip_features(clip, FeatureOptions(future_smoothing=f))[0])
                               for f in (0.0, sigma))
     assert np.abs(traj_s.pos[middle, 7:] - traj.pos[middle, 7:]).max() < 0.1 * pulled_in
+    # A root smoothed above the default keeps its bends too: every sample seen from it lies as on
+    # the exact circle, where a pulled-in root would shrink the samples' offsets by pulled_in / radius.
+    traj_exact, traj_r = (decode_input(clip_features(clip, FeatureOptions(root_smoothing=r))[0])[0] for r in (0.0, sigma))
+    offsets = np.linalg.norm(traj_exact.pos[middle], axis=-1)
+    assert np.abs(traj_r.pos[middle] - traj_exact.pos[middle]).max() < 0.1 * offsets.max() * pulled_in / radius
 
 
 def test_travel_directions_follow_the_path_not_the_body(tmp_path):

@@ -67,7 +67,7 @@ def _feature_arguments(parser: argparse.ArgumentParser, note: str = "") -> None:
     """The dataset's feature options (dataset.FeatureOptions), for prepare and evaluate."""
     parser.add_argument("--root-smoothing", type=_root_smoothing, default=ROOT_SMOOTHING, metavar="FRAMES",
                         help="smooth the root (the hips on the ground) over this many frames (Gaussian sigma; "
-                             f"default {ROOT_SMOOTHING:g}, which keeps the hips' sway with the gait){note}")
+                             f"default {ROOT_SMOOTHING:g}, which keeps the hips' sway with the gait; more keeps the bends){note}")
     parser.add_argument("--future-smoothing", type=_root_smoothing, default=0.0, metavar="FRAMES",
                         help="take the trajectory's future samples from the root smoothed over this many frames, "
                              "keeping its bends, as an authored path's future has bends but no gait sway "

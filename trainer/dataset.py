@@ -48,13 +48,20 @@ TRAVEL_DIRECTION_SPEED = 0.5  # m/s: slower, a "travel" direction leans back tow
 @dataclass(frozen=True)
 class FeatureOptions:
     """How a clip's root and trajectory samples are made (`prepare`'s options, kept in the dataset)."""
-    root_smoothing: float = ROOT_SMOOTHING  # frames (Gaussian sigma) of the root's smoothing (clip.root_trajectory)
+    # Frames (Gaussian sigma) of the root's smoothing (clip.root_trajectory); above the default it
+    # keeps the bends, as future_smoothing does (the default's own pull, under a millimetre at a
+    # walk, is left as it was, so the shipped recipe's dataset is unchanged).
+    root_smoothing: float = ROOT_SMOOTHING
     # The future samples (input and output) from the root smoothed over this many frames instead,
     # keeping its bends, as an authored path's future has bends but no gait sway (0: the root's own).
     future_smoothing: float = 0.0
     # The future samples' directions: the root's facing, or its direction of travel (as an
     # authored path's tangent; under TRAVEL_DIRECTION_SPEED blended toward the facing).
     future_directions: str = "facing"
+
+    @property
+    def root_keeps_bends(self) -> bool:
+        return self.root_smoothing > ROOT_SMOOTHING
 
 
 @dataclass
@@ -198,11 +205,12 @@ def clip_features(clip: Clip, options: FeatureOptions = FeatureOptions()) -> tup
     if clip.frames < 3:
         return np.zeros((0, INPUT_DIM), np.float32), np.zeros((0, OUTPUT_DIM), np.float32), np.zeros((0, NUM_STYLES))
     styles = clip.styles if clip.styles is not None else np.eye(NUM_STYLES)[np.ones(clip.frames, int)]
-    root, facing, pad = _padded_root(clip, options.root_smoothing, styles)
+    root, facing, pad = _padded_root(clip, options.root_smoothing, styles, keep_bends=options.root_keeps_bends)
     future_pad = pad
     if options.future_smoothing or options.future_directions != "facing":
         future_pad = _padded_root(clip, options.future_smoothing or options.root_smoothing, styles,
-                                  options.future_directions, keep_bends=bool(options.future_smoothing))[2]
+                                  options.future_directions,
+                                  keep_bends=bool(options.future_smoothing) or options.root_keeps_bends)[2]
     velocities = np.diff(clip.positions, axis=0, prepend=clip.positions[:1]) * FPS
     velocities[0] = velocities[1]
 
