@@ -10,13 +10,15 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
+F = torch.nn.functional
 
 from blender_addon.core.engine import NumpyEngine, load_engine  # noqa: E402
 from blender_addon.core.errors import MannError  # noqa: E402
 from blender_addon.core.features import (BONE_WIDTH, CONTACT_HEIGHT_INPUTS, CONTACT_VELOCITY_INPUTS, FPS,  # noqa: E402
                                          GATING_INPUTS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES, NUM_STYLES, OUTPUT, OUTPUT_DIM,
                                          ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH, carry_forward_matrix,
-                                         input_names, output_quantities)
+                                         SAMPLE_OFFSETS, STATIC_STYLES, input_names, output_quantities)
+from blender_addon.core.timeline import HOLD_STYLE_LEAD  # noqa: E402
 from blender_addon.core.mann_model import (MannWeights, random_mann_weights, standard_metadata,  # noqa: E402
                                            write_mann_onnx)
 from blender_addon.core.onnx_format import read_model, write_model  # noqa: E402
@@ -35,7 +37,8 @@ from trainer.model import MANN, from_mann_weights, to_mann_weights  # noqa: E402
 from trainer.motion_metrics import PLANTED_SPEED, SPEED_BINS  # noqa: E402
 from trainer.train import (ROOT_SPEED_INPUT, STANCE_POSITION_UNIT, arrival_motion, carry_matrix, fed_back_input,  # noqa: E402
                            load_checkpoint, model_from_checkpoint, normalisation, slide_error, stance_error,
-                           stance_targets, train, trajectory_offset, window_weights, _FUTURE_FOLLOWS)
+                           stance_targets, train, trajectory_offset, window_weights, with_hold_approach,
+                           hold_approach_plan, _FUTURE_FOLLOWS, _STYLE_INPUTS)
 from test_dataset import walking_in_a_circle  # noqa: E402
 
 GROUPS = 6
@@ -817,6 +820,53 @@ def test_the_footfalls_of_rollouts_of_the_data_itself_are_the_datas(feedback):
     with pytest.raises(DatasetError) as error:
         rollout_footfalls(clip_itself, x, y, continues, len(y) + 1, feedback=feedback)
     assert one_sentence(error.value)
+
+
+def test_a_hold_approach_blends_a_static_style_into_moving_windows_as_the_timeline_does(tmp_path):
+    """hold_approach: the chosen moving windows' trajectory samples take a static style as an
+    authored hold's do (none of it HOLD_STYLE_LEAD or more before the arrival, all of it from the
+    arrival on, the ramp moving closer with each rollout step); nothing else changes."""
+    rng = np.random.default_rng(1)
+    mean, std = torch.from_numpy(rng.normal(0, 1, INPUT_DIM)).float(), torch.from_numpy(rng.uniform(0.5, 2, INPUT_DIM)).float()
+    raw = rng.normal(0, 1, (3, INPUT_DIM)).astype(np.float32)
+    raw[:, INPUT.traj.start:INPUT.traj.stop].reshape(3, NUM_SAMPLES, TRAJ_IN_WIDTH)[..., TRAJ_IN_WIDTH - NUM_STYLES:] = \
+        np.eye(NUM_STYLES)[STYLE_NAMES.index("move")]
+    x = (torch.from_numpy(raw) - mean) / std
+    stand = F.one_hot(torch.tensor([STYLE_NAMES.index("stand")] * 3), NUM_STYLES).float()
+    plan = (torch.tensor([True, True, False]), stand, torch.tensor([0.3, 0.3, 0.3]))
+
+    def styles(step):
+        out = (with_hold_approach(x, plan, step, mean, std) * std + mean).numpy()
+        np.testing.assert_allclose(np.delete(out, _STYLE_INPUTS.numpy().ravel(), 1),
+                                   np.delete(raw, _STYLE_INPUTS.numpy().ravel(), 1), atol=1e-5)
+        return out[:, INPUT.traj].reshape(3, NUM_SAMPLES, TRAJ_IN_WIDTH)[..., TRAJ_IN_WIDTH - NUM_STYLES:]
+    now = styles(0)
+    stand_weight = now[0, :, STYLE_NAMES.index("stand")]
+    after = SAMPLE_OFFSETS - 0.3
+    np.testing.assert_allclose(stand_weight[after >= 0], 1.0, atol=1e-5)
+    np.testing.assert_allclose(stand_weight[after <= -HOLD_STYLE_LEAD], 0.0, atol=1e-5)
+    ramp = (after > -HOLD_STYLE_LEAD) & (after < 0)
+    assert ramp.any() and np.all((stand_weight[ramp] > 0) & (stand_weight[ramp] < 1))
+    np.testing.assert_allclose(now.sum(-1), 1.0, atol=1e-5)  # still a blend of styles
+    np.testing.assert_allclose(now[2], np.eye(NUM_STYLES)[[STYLE_NAMES.index("move")] * NUM_SAMPLES], atol=1e-5)
+    later = styles(30)[0, :, STYLE_NAMES.index("stand")]  # half a second on, the arrival is 0.2 s behind
+    np.testing.assert_allclose(later[SAMPLE_OFFSETS >= -0.2], 1.0, atol=1e-5)
+    assert np.all(later >= stand_weight - 1e-6)
+    # Only moving windows, at about the share asked for; every style asked for is a static one.
+    torch.manual_seed(0)
+    moving = torch.arange(4000) % 2 == 0
+    chosen, style, arrival = hold_approach_plan(moving, 0.5)
+    assert not chosen[~moving].any() and chosen[moving].float().mean().item() == pytest.approx(0.5, abs=0.03)
+    assert set(style.argmax(1).tolist()) == {STYLE_NAMES.index(s) for s in STATIC_STYLES}
+    assert 0 <= arrival.min() and arrival.max() <= HOLD_STYLE_LEAD + SAMPLE_OFFSETS[-1]
+    with pytest.raises(ConfigError, match="hold_approach must be in"):
+        tiny_config(hold_approach=1.5)
+    # In rollouts: it trains, and it is a different training from the one without.
+    dataset = write_sequence_dataset(tmp_path / "seq.npz")
+    runs = {share: train(tiny_config(rollout_steps=4, hold_approach=share, epochs=2, carry_forward=0.9), dataset,
+                         tmp_path / f"approach{share}", resume=False) for share in (0.0, 1.0)}
+    assert all(math.isfinite(r["val_loss"]) for r in runs.values())
+    assert runs[1.0]["val_loss"] != runs[0.0]["val_loss"]
 
 
 def test_trajectory_noise_offsets_only_the_paths_samples(tmp_path):

@@ -90,6 +90,13 @@ class TrainConfig:
     # and one bin below their first edge), on top of style_balance: walking and trotting are
     # about 3 % of the rows, and 0.5 draws them about 4x as often.
     speed_balance: float = 0.0
+    # Share of the rollout windows whose root moves (train.APPROACH_SPEED) that get a held style's
+    # approach in their trajectory samples' styles, as an authored path feeds it: a static style
+    # blending in over the HOLD_STYLE_LEAD before an arrival drawn 0-1.43 s ahead (the future
+    # samples see it that far), the targets the data's (the dog walks on). The dog in the mocap
+    # enters a stand or a lie from rest, so without it the network first meets a walk into one at
+    # run time. 0: none.
+    hold_approach: float = 0.0
     # A factor on each named output quantity's share of the loss (default 1 each).
     loss_weights: dict[str, float] = field(default_factory=dict)
     # Weight of the stance loss (train.stance_error) at every rollout step: paws the data has
@@ -162,6 +169,7 @@ class TrainConfig:
              f"rollout_feedback must be one of {', '.join(ROLLOUT_FEEDBACK)}, not '{self.rollout_feedback}'.")
         need(self.style_balance >= 0, f"style_balance must not be negative, not {self.style_balance}.")
         need(self.speed_balance >= 0, f"speed_balance must not be negative, not {self.speed_balance}.")
+        need(0 <= self.hold_approach <= 1, f"hold_approach must be in [0, 1], not {self.hold_approach}.")
         need(self.stance_loss >= 0, f"stance_loss must not be negative, not {self.stance_loss}.")
         need(self.slide_loss >= 0, f"slide_loss must not be negative, not {self.slide_loss}.")
         need(self.slide_paws in SLIDE_PAWS,

@@ -34,7 +34,8 @@ from blender_addon.core.errors import MannError
 from blender_addon.core.features import (BONE_WIDTH, FPS, GATING_INPUTS, INPUT, INPUT_DIM, NUM_BONES, NUM_SAMPLES,
                                          NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
-                                         input_names, output_quantities)
+                                         SAMPLE_OFFSETS, STATIC_STYLES, input_names, output_quantities)
+from blender_addon.core.timeline import HOLD_STYLE_LEAD
 from blender_addon.core.mann_model import NUM_LAYERS, read_mann_weights
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError, rollout_starts
@@ -390,6 +391,41 @@ def trajectory_offset(n: int, noise: float, device: torch.device) -> torch.Tenso
     return offset
 
 
+# A window "moves" (hold_approach) from this root speed on (m/s): the dog enters a stand from 0.07.
+APPROACH_SPEED = 0.5
+# The trajectory samples' style columns (12, 9), and the static styles a held point may ask for.
+_STYLE_INPUTS = torch.from_numpy(INPUT.traj.start + np.add.outer(np.arange(NUM_SAMPLES) * TRAJ_IN_WIDTH,
+                                                                 TRAJ_IN_WIDTH - NUM_STYLES + np.arange(NUM_STYLES)))
+_STATIC_STYLES = torch.tensor([STYLE_NAMES.index(s) for s in STATIC_STYLES])
+
+
+def hold_approach_plan(moving: torch.Tensor, share: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For rollout windows (moving: (n,) bool), which get a held style's approach (TrainConfig.
+    hold_approach), its static style's one-hot (n, 9) and its arrival (n,), seconds after the
+    window's first frame."""
+    n = len(moving)
+    chosen = moving & (torch.rand(n, device=moving.device) < share)
+    style = F.one_hot(_STATIC_STYLES.to(moving.device)[torch.randint(len(_STATIC_STYLES), (n,), device=moving.device)],
+                      NUM_STYLES).float()
+    arrival = torch.rand(n, device=moving.device) * (HOLD_STYLE_LEAD + float(SAMPLE_OFFSETS[-1]))
+    return chosen, style, arrival
+
+
+def with_hold_approach(x: torch.Tensor, plan, step: int, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Normalised inputs x (n, 516) at rollout step `step` with the plan's static style blended into
+    each trajectory sample's styles as the timeline blends a held point's in: smoothly over the
+    HOLD_STYLE_LEAD before the arrival, fully from it on."""
+    chosen, style, arrival = plan
+    after = torch.as_tensor(SAMPLE_OFFSETS, dtype=x.dtype, device=x.device) - (arrival[:, None] - step / FPS)
+    u = (after / HOLD_STYLE_LEAD + 1.0).clamp(0.0, 1.0)
+    blend = (u * u * (3.0 - 2.0 * u) * chosen[:, None])[..., None]  # (n, 12, 1)
+    columns = _STYLE_INPUTS.to(x.device)
+    raw = x[:, columns] * std[columns] + mean[columns]
+    out = x.clone()
+    out[:, columns] = (raw + blend * (style[:, None] - raw) - mean[columns]) / std[columns]
+    return out
+
+
 def make_optimiser(model: MANN, config: TrainConfig, batches_per_epoch: int):
     decay = config.weight_decay
     if config.weight_decay_normalised:
@@ -524,6 +560,7 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     x_train, x_val = (normalised(data.X, rows, stats["x_mean"], stats["x_std"]) for rows in (train_rows, val_rows))
     y_train, y_val = (normalised(targets, rows, stats["y_mean"], stats["y_std"]) for rows in (train_rows, val_rows))
     val_style = torch.from_numpy(data.styles[val_rows].argmax(axis=1)).to(device)
+    moving = torch.from_numpy(data.X[train_rows, ROOT_SPEED_INPUT] > APPROACH_SPEED).to(device)
     # How normalised input noise moves the normalised target through the carry-forward skip.
     noise_to_target = torch.from_numpy(stats["x_std"][:, None] * carry / stats["y_std"][None, :]).to(device)
 
@@ -575,6 +612,9 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
             offset = trajectory_offset(len(rows), config.trajectory_noise, device) if config.trajectory_noise else None
             if offset is not None:
                 x = x + offset
+            approach = hold_approach_plan(moving[rows], config.hold_approach) if config.hold_approach else None
+            if approach is not None:
+                x = with_hold_approach(x, approach, 0, model.x_mean, model.x_std)
             prediction = predict(x)
             target = (moved_target(rows, x, offset) if config.input_noise > 0 or offset is not None else
                       y_train[rows])
@@ -585,8 +625,11 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
                 # time. Detached: trained through it, the root followed the paws off the paths.
                 if step:
                     rows = rows + 1
-                    x = fed_back_input(model, x_train[rows] if offset is None else x_train[rows] + offset, x,
-                                       prediction, raw, motion if config.rollout_feedback == "pose_step" else None)
+                    x_next = x_train[rows] if offset is None else x_train[rows] + offset
+                    if approach is not None:
+                        x_next = with_hold_approach(x_next, approach, step, model.x_mean, model.x_std)
+                    x = fed_back_input(model, x_next, x, prediction, raw,
+                                       motion if config.rollout_feedback == "pose_step" else None)
                     motion = raw[:, OUTPUT.root].detach() if uses_motion else None
                     prediction = predict(x)
                     loss = loss + scaled_mse(prediction, moved_target(rows, x, offset), train_loss_scale)
