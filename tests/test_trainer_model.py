@@ -614,27 +614,26 @@ def test_the_yardstick_floors_a_column_nearly_constant_on_the_evaluated_frames()
 
 def test_style_balance_draws_rare_styles_more_often():
     styles = np.eye(NUM_STYLES, dtype=np.float32)[[1] * 90 + [4] * 10]  # 90 % move, 10 % stand
-    rows = np.zeros((100, INPUT_DIM), np.float32)
-    assert np.all(window_weights(rows, styles, 0.0, 0.0) == 1.0)
-    w = window_weights(rows, styles, 0.5, 0.0)
+    speeds = np.zeros(100)
+    assert np.all(window_weights(speeds, styles, 0.0, 0.0) == 1.0)
+    w = window_weights(speeds, styles, 0.5, 0.0)
     stand_share = w[90:].sum() / w.sum()
     assert stand_share == pytest.approx(np.sqrt(0.1) / (np.sqrt(0.1) + np.sqrt(0.9)))  # 0.25 instead of 0.1
 
 
 def test_speed_balance_draws_rare_speeds_more_often():
     styles = np.eye(NUM_STYLES, dtype=np.float32)[[1] * 100]
-    rows = np.zeros((100, INPUT_DIM), np.float32)
-    rows[:, ROOT_SPEED_INPUT] = np.r_[np.full(80, 0.1), np.full(15, 1.5), np.full(5, 2.4)]  # idle, walk, trot
+    speeds = np.r_[np.full(80, 0.1), np.full(15, 1.5), np.full(5, 2.4)]  # idle, walk, trot
     assert input_names()[ROOT_SPEED_INPUT] == "traj6.speed" and SPEED_BINS[1:3] == (1.2, 2.0)
-    assert np.all(window_weights(rows, styles, 0.0, 0.0) == 1.0)
-    w = window_weights(rows, styles, 0.0, 0.5)
+    assert np.all(window_weights(speeds, styles, 0.0, 0.0) == 1.0)
+    w = window_weights(speeds, styles, 0.0, 0.5)
     shares = np.array([w[:80].sum(), w[80:95].sum(), w[95:].sum()]) / w.sum()
     np.testing.assert_allclose(shares, np.sqrt([0.8, 0.15, 0.05]) / np.sqrt([0.8, 0.15, 0.05]).sum())
     # With both, a row's weight is the product of its style's and its speed's.
     stand = styles.copy()
     stand[:10] = np.eye(NUM_STYLES)[4]
-    both = window_weights(rows, stand, 0.5, 0.5)
-    np.testing.assert_allclose(both, window_weights(rows, stand, 0.5, 0.0) * w)
+    both = window_weights(speeds, stand, 0.5, 0.5)
+    np.testing.assert_allclose(both, window_weights(speeds, stand, 0.5, 0.0) * w)
 
 
 def test_fine_tuning_starts_from_a_checkpoints_function(trained, dataset, tmp_path):

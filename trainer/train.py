@@ -35,8 +35,8 @@ from blender_addon.core.features import (BONE_WIDTH, FPS, GATING_INPUTS, INPUT, 
                                          NUM_STYLES, OUTPUT, OUTPUT_DIM, ROOT_SAMPLE, STYLE_NAMES, TRAJ_IN_WIDTH,
                                          carry_forward_matrix, contact_carry_matrix, input_contacts,
                                          SAMPLE_OFFSETS, STATIC_STYLES, input_names, output_quantities)
-from blender_addon.core.timeline import HOLD_STYLE_LEAD
 from blender_addon.core.mann_model import NUM_LAYERS, read_mann_weights
+from blender_addon.core.timeline import HOLD_STYLE_LEAD
 from .config import MIN_STD, RUN_SETTINGS, CheckpointError, ConfigError, TrainConfig, load_config
 from .dataset import Dataset, DatasetError, rollout_starts
 from .footfalls import PAW_INPUT_COLUMNS, PAW_OUTPUT_COLUMNS, arrival_motion, ground_step, pose_step, stance_targets
@@ -234,11 +234,11 @@ def _share_weights(kinds: np.ndarray, count: int, balance: float) -> np.ndarray:
     return np.power(share[kinds], -balance)
 
 
-def window_weights(rows: np.ndarray, styles: np.ndarray, style_balance: float, speed_balance: float) -> np.ndarray:
-    """(N,) float64 drawing weights of windows starting at these input rows (N, 516) with these
-    (N, 9) style weights: the (argmax) style's share of them to the power -style_balance, times
-    the root speed bin's to the power -speed_balance."""
-    speed_bin = np.digitize(rows[:, ROOT_SPEED_INPUT], SPEED_BINS[:-1])
+def window_weights(speeds: np.ndarray, styles: np.ndarray, style_balance: float, speed_balance: float) -> np.ndarray:
+    """(N,) float64 drawing weights of windows starting at rows with these (N,) root speeds
+    (ROOT_SPEED_INPUT) and (N, 9) style weights: the (argmax) style's share of them to the power
+    -style_balance, times the root speed bin's to the power -speed_balance."""
+    speed_bin = np.digitize(speeds, SPEED_BINS[:-1])
     return (_share_weights(styles.argmax(axis=1), NUM_STYLES, style_balance)
             * _share_weights(speed_bin, len(SPEED_BINS), speed_balance))
 
@@ -508,7 +508,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
         raise ConfigError(f"batch_size // rollout_steps = {windows} rollouts per batch do not split evenly "
                           f"over {dist.world} processes.")
     starts = rollout_starts(data.continues()[train_rows], config.rollout_steps)
-    start_weights = torch.from_numpy(window_weights(data.X[train_rows[starts]], data.styles[train_rows[starts]],
+    first_rows = train_rows[starts]
+    start_weights = torch.from_numpy(window_weights(data.X[first_rows, ROOT_SPEED_INPUT], data.styles[first_rows],
                                                     config.style_balance, config.speed_balance))
     if len(starts) < batches * windows:
         raise DatasetError(f"The training clips are too short for rollouts of {config.rollout_steps} frames; "
