@@ -88,7 +88,7 @@ class TrainConfig:
     style_balance: float = 0.0
     # The same for the root's speed (the root sample's speed input, in motion_metrics.SPEED_BINS
     # and one bin below their first edge), on top of style_balance: walking and trotting are
-    # about 3 % of the rows, and 0.5 draws them about 4x as often.
+    # about 3 % of the rows, and 0.5 draws them about 5x as often.
     speed_balance: float = 0.0
     # Share of the rollout windows whose root moves (train.APPROACH_SPEED) that get a held style's
     # approach in their trajectory samples' styles, as an authored path feeds it: a static style
