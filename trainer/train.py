@@ -561,7 +561,8 @@ def _train(config: TrainConfig, dataset_path, out: Path, resume: bool, dist: Dis
     x_train, x_val = (normalised(data.X, rows, stats["x_mean"], stats["x_std"]) for rows in (train_rows, val_rows))
     y_train, y_val = (normalised(targets, rows, stats["y_mean"], stats["y_std"]) for rows in (train_rows, val_rows))
     val_style = torch.from_numpy(data.styles[val_rows].argmax(axis=1)).to(device)
-    moving = torch.from_numpy(data.X[train_rows, ROOT_SPEED_INPUT] > APPROACH_SPEED).to(device)
+    if config.hold_approach:
+        moving = torch.from_numpy(data.X[train_rows, ROOT_SPEED_INPUT] > APPROACH_SPEED).to(device)
     # How normalised input noise moves the normalised target through the carry-forward skip.
     noise_to_target = torch.from_numpy(stats["x_std"][:, None] * carry / stats["y_std"][None, :]).to(device)
 
